@@ -1,0 +1,1 @@
+"""Patient anatomy: vessel meshes, smooth signed distance, landmarks, arch generator."""

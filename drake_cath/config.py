@@ -1,0 +1,48 @@
+"""Typed YAML loading (pydrake's yaml_load_typed) with errors that name the file and the field."""
+
+import dataclasses
+import math
+from pathlib import Path
+
+from pydrake.common.yaml import yaml_load_typed
+
+from drake_cath.errors import ConfigError
+
+# A required field carries this default; `require_fields` reports it as missing.
+REQUIRED = float("nan")
+
+
+def load_typed(schema, path, *, what: str):
+    """Loads `path` into the dataclass `schema`; errors name `what`, the file and the field."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{what} file not found: {path}")
+    try:
+        data = yaml_load_typed(schema=schema, filename=str(path))
+    except (RuntimeError, ValueError, TypeError) as e:
+        message = str(e).replace("were unknown to the schema", f"are not fields of a {what}")
+        raise ConfigError(f"{path}: {message}. Check the spelling against the {what} schema "
+                          f"({schema.__module__}.{schema.__name__}).") from None
+    require_fields(data, where=str(path))
+    return data
+
+
+def require_fields(obj, *, where: str, prefix: str = ""):
+    """Raises for every float field still equal to REQUIRED (NaN), recursing into dataclasses."""
+    for field in dataclasses.fields(obj):
+        value = getattr(obj, field.name)
+        name = f"{prefix}{field.name}"
+        if isinstance(value, float) and math.isnan(value):
+            raise ConfigError(f"{where}: missing required field '{name}'.")
+        if dataclasses.is_dataclass(value):
+            require_fields(value, where=where, prefix=f"{name}.")
+        if isinstance(value, list):
+            for i, item in enumerate(value):
+                if dataclasses.is_dataclass(item):
+                    require_fields(item, where=where, prefix=f"{name}[{i}].")
+
+
+def check_positive(where: str, **values: float):
+    for name, value in values.items():
+        if not value > 0:
+            raise ConfigError(f"{where}: '{name}' must be positive, got {value}.")

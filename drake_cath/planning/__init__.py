@@ -1,0 +1,1 @@
+"""Contact-aware planning: the RRT, goal and avoid regions, and the plan file."""

@@ -1,0 +1,99 @@
+"""The plan file `drake_cath.plan/1`: the contract between planning, replay, execution and
+studies. JSON, lengths in mm, angles in degrees; lists indexed by tool follow `tools`;
+`steps[0]` is V(0). The schema is documented in the README.
+"""
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any, Optional
+
+from drake_cath.errors import DrakeCathError
+
+PLAN_FORMAT = "drake_cath.plan/1"
+
+
+@dataclasses.dataclass
+class PlanStep:
+    segments: list[int]
+    insertion_mm: list[float]
+    rotation_deg: list[float]
+    tip_mm: list[float]
+    energy_J: float = 0.0
+    contacts: int = 0
+
+
+@dataclasses.dataclass
+class Plan:
+    segment_length_mm: float
+    tools: list[dict[str, Any]]  # each at least {"name": ...}
+    anatomy: dict[str, Any]  # {"mesh", "sha256", "X_WA": 4x4}
+    start: dict[str, Any]  # {"point_mm", "direction", "bend_reference"}
+    goal: dict[str, Any]  # {"target_mm", "tolerance_mm", "avoid": [{name, center_mm, radius_mm}]}
+    steps: list[PlanStep]
+    result: dict[str, Any]  # {"reached", "tip_error_mm", "explored", "planning_s"}
+    provenance: dict[str, Any]
+    extra: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        d = {"format": PLAN_FORMAT, "units": {"length": "mm", "angle": "deg"}}
+        for field in dataclasses.fields(self):
+            if field.name != "extra":
+                d[field.name] = getattr(self, field.name)
+        d["steps"] = [dataclasses.asdict(s) for s in self.steps]
+        d.update(self.extra)
+        return d
+
+    def write(self, path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(json.dumps(self.to_dict(), indent=1))
+        tmp.replace(path)
+        return path
+
+    @property
+    def tool_names(self) -> list[str]:
+        return [t["name"] for t in self.tools]
+
+
+_REQUIRED_KEYS = ("segment_length_mm", "tools", "anatomy", "start", "goal", "steps", "result")
+_STEP_KEYS = ("segments", "insertion_mm", "rotation_deg", "tip_mm")
+
+
+def read_plan(path) -> Plan:
+    """Reads and checks a plan file; raises DrakeCathError naming what is wrong."""
+    path = Path(path)
+    if not path.is_file():
+        raise DrakeCathError(f"plan file not found: {path}")
+    try:
+        d = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise DrakeCathError(f"{path} is not valid JSON ({e}); is it a drake_cath plan?") from None
+    if not isinstance(d, dict) or d.get("format") != PLAN_FORMAT:
+        raise DrakeCathError(f"{path}: 'format' must be '{PLAN_FORMAT}', got "
+                             f"{d.get('format') if isinstance(d, dict) else type(d).__name__!r}.")
+    units = d.get("units", {})
+    if units.get("length") != "mm" or units.get("angle") != "deg":
+        raise DrakeCathError(f"{path}: units must be mm and deg, got {units}.")
+    missing = [k for k in _REQUIRED_KEYS if k not in d]
+    if missing:
+        raise DrakeCathError(f"{path}: missing keys {missing}.")
+    num_tools = len(d["tools"])
+    steps = []
+    for i, s in enumerate(d["steps"]):
+        absent = [k for k in _STEP_KEYS if k not in s]
+        if absent:
+            raise DrakeCathError(f"{path}: steps[{i}] lacks {absent}.")
+        for k in ("segments", "insertion_mm", "rotation_deg"):
+            if len(s[k]) != num_tools:
+                raise DrakeCathError(f"{path}: steps[{i}].{k} has {len(s[k])} entries for "
+                                     f"{num_tools} tools.")
+        steps.append(PlanStep(**{k: s[k] for k in (*_STEP_KEYS, "energy_J", "contacts") if k in s}))
+    if not steps:
+        raise DrakeCathError(f"{path}: the plan has no steps.")
+    known = set(_REQUIRED_KEYS) | {"format", "units", "provenance"}
+    return Plan(segment_length_mm=float(d["segment_length_mm"]), tools=d["tools"],
+                anatomy=d["anatomy"], start=d["start"], goal=d["goal"], steps=steps,
+                result=d["result"], provenance=d.get("provenance", {}),
+                extra={k: v for k, v in d.items() if k not in known})
