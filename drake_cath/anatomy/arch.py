@@ -60,8 +60,10 @@ class BranchParams:
     name: str
     radius_mm: float
     length_mm: float  # along the centreline beyond the ostium
-    direction_origin: tuple  # take-off direction in A (normalised here)
-    direction_distal: tuple  # direction after `turn_mm`
+    # Take-off: inclination from vertical within the arch plane, toward the descending
+    # aorta positive (so each mouth is centred on the plane an LAO view shows).
+    takeoff_inclination_deg: float
+    direction_distal: tuple  # direction in A after `turn_mm` past the ostium
     turn_mm: float = 25.0
 
 
@@ -83,11 +85,11 @@ class ArchParams:
     target_tolerance_mm: float = 2.0
     avoid_depth_mm: float = 10.0  # avoid spheres: this far into the LSA and the BCA
     bca: BranchParams = dataclasses.field(default_factory=lambda: BranchParams(
-        "BCA", 12.1 / 2, 40.0, (-0.35, 0.05, 1.0), (-0.5, 0.15, 1.0)))
+        "BCA", 12.1 / 2, 40.0, -20.0, (-0.5, 0.15, 1.0)))
     lcca: BranchParams = dataclasses.field(default_factory=lambda: BranchParams(
-        "LCCA", 7.5 / 2, 60.0, (0.12, 0.05, 1.0), (0.15, 0.1, 1.0)))
+        "LCCA", 7.5 / 2, 60.0, 5.0, (0.15, 0.1, 1.0)))
     lsa: BranchParams = dataclasses.field(default_factory=lambda: BranchParams(
-        "LSA", 9.5 / 2, 40.0, (0.35, 0.25, 1.0), (1.0, 0.2, 0.35), turn_mm=30.0))
+        "LSA", 9.5 / 2, 40.0, 20.0, (1.0, 0.2, 0.35), turn_mm=30.0))
     # Bovine only: the LCCA leaves the common trunk this far past the trunk's ostium.
     bovine_lcca_offset_mm: float = 7.0
     voxel_mm: float = 0.7
@@ -105,7 +107,7 @@ def params_for_type(arch_type: str) -> ArchParams:
     if arch_type == "III":
         return ArchParams("III", 2.75, arch_height_mm=46.0)
     bovine = ArchParams("bovine", 0.5, arch_height_mm=32.0, avoid_depth_mm=20.0)
-    bovine.lcca = BranchParams("LCCA", 7.5 / 2, 60.0, (0.6, 0.0, 1.0), (0.15, 0.1, 1.0))
+    bovine.lcca = BranchParams("LCCA", 7.5 / 2, 60.0, 30.0, (0.15, 0.1, 1.0))
     return bovine
 
 
@@ -160,20 +162,26 @@ def _ellipse_arc_length(a, b, n=4001):
                                                axis=0), axis=1)))
 
 
-def branch_tube(bp: BranchParams, start: np.ndarray, parent: Tube) -> tuple[Tube, int]:
-    """A branch leaving `start` (on the parent's centreline); returns it and its ostium index."""
-    d0, d1 = _unit(bp.direction_origin), _unit(bp.direction_distal)
-    total = 40.0 + bp.length_mm
-    s = np.arange(0.0, total, SAMPLE_SPACING_MM)
+def branch_tube(bp: BranchParams, start: np.ndarray, parent: Tube,
+                u_A: np.ndarray) -> tuple[Tube, int]:
+    """A branch leaving `start` (on the parent's centreline) straight along its take-off
+    direction until it is through the parent's wall, then turning to its distal direction
+    over `turn_mm`. Returns the tube and the index of its ostium (first sample outside)."""
+    inclination = np.radians(bp.takeoff_inclination_deg)
+    d0 = np.sin(inclination) * u_A + np.array([0.0, 0.0, np.cos(inclination)])
+    d1 = _unit(bp.direction_distal)
+    straight = start + np.outer(np.arange(0.0, 60.0, SAMPLE_SPACING_MM), d0)
+    inside = _inside_tube(parent, straight)
+    if inside.all():
+        raise DrakeCathError(f"{bp.name} does not leave its parent vessel; change its take-off.")
+    ostium = int(np.argmin(inside))
+    s = np.arange(1, int(round(bp.length_mm / SAMPLE_SPACING_MM)) + 1) * SAMPLE_SPACING_MM
     w = np.clip(s / bp.turn_mm, 0.0, 1.0)[:, None]
     directions = (1 - w) * d0 + w * d1
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
-    points = start + np.concatenate([[np.zeros(3)], np.cumsum(
-        directions[:-1] * SAMPLE_SPACING_MM, axis=0)])
-    inside = _inside_tube(parent, points)
-    ostium = int(np.argmin(inside)) if not inside.all() else len(points)
-    end = min(ostium + int(round(bp.length_mm / SAMPLE_SPACING_MM)) + 1, len(points))
-    return Tube(bp.name, points[:end], np.full(end, bp.radius_mm)), ostium
+    distal = straight[ostium] + np.cumsum(directions * SAMPLE_SPACING_MM, axis=0)
+    points = np.concatenate([straight[:ostium + 1], distal])
+    return Tube(bp.name, points, np.full(len(points), bp.radius_mm)), ostium
 
 
 def _inside_tube(tube: Tube, points: np.ndarray) -> np.ndarray:
@@ -195,7 +203,7 @@ def build_geometry(p: ArchParams) -> ArchGeometry:
 
     def bca_at(s_origin):
         i = int(np.searchsorted(s_aorta, s_origin))
-        return branch_tube(p.bca, aorta.points_mm[i], aorta)
+        return branch_tube(p.bca, aorta.points_mm[i], aorta, u_A)
 
     def height_error(s_origin):
         tube, ostium = bca_at(s_origin)
@@ -210,13 +218,13 @@ def build_geometry(p: ArchParams) -> ArchGeometry:
     ostia = {"BCA": bca_ostium}
     if p.arch_type == "bovine":
         j = bca_ostium + int(round(p.bovine_lcca_offset_mm / SAMPLE_SPACING_MM))
-        lcca, lcca_ostium = branch_tube(p.lcca, bca.points_mm[j], bca)
+        lcca, lcca_ostium = branch_tube(p.lcca, bca.points_mm[j], bca, u_A)
     else:
         i = int(np.searchsorted(s_aorta, s_bca + p.lcca_spacing_mm))
-        lcca, lcca_ostium = branch_tube(p.lcca, aorta.points_mm[i], aorta)
+        lcca, lcca_ostium = branch_tube(p.lcca, aorta.points_mm[i], aorta, u_A)
     branches["LCCA"], ostia["LCCA"] = lcca, lcca_ostium
     i = int(np.searchsorted(s_aorta, s_bca + p.lsa_spacing_mm))
-    branches["LSA"], ostia["LSA"] = branch_tube(p.lsa, aorta.points_mm[i], aorta)
+    branches["LSA"], ostia["LSA"] = branch_tube(p.lsa, aorta.points_mm[i], aorta, u_A)
     geometry = ArchGeometry(p, u_A, aorta, s_aorta, arch_range, branches, ostia,
                             top_z - bca.points_mm[bca_ostium, 2], {})
     geometry.landmarks = _landmarks(geometry)
@@ -334,6 +342,48 @@ def check_landmarks_inside(g: ArchGeometry, mesh: trimesh.Trimesh) -> None:
         if not d > 1.0:
             raise DrakeCathError(f"generated arch: landmark '{name}' is {d:.2f} mm inside the "
                                  f"wall (needs > 1 mm); check the branch parameters.")
+
+
+def classify_arch(bca_height_mm: float, lcca_diameter_mm: float) -> str:
+    ratio = bca_height_mm / lcca_diameter_mm
+    return "I" if ratio < 1.0 else ("II" if ratio <= 2.0 else "III")
+
+
+def measure_on_mesh(mesh: trimesh.Trimesh, g: ArchGeometry) -> dict:
+    """Measures the arch type on the mesh, as an LAO angiogram would: rays from the aortic
+    centreline outward in the arch plane find the outer curvature (its top) and the first
+    branch mouth (the BCA, or the bovine common trunk); the LCCA diameter is twice its
+    centreline's distance to the mesh."""
+    i0, i1 = g.arch_range
+    idx = np.arange(i0, i1, 2)
+    centre = g.aorta.points_mm[idx]
+    tangent = np.gradient(g.aorta.points_mm, axis=0)[idx]
+    plane_normal = np.cross(g.u_A, [0.0, 0.0, 1.0])
+    outward = np.cross(tangent, plane_normal)
+    outward /= np.linalg.norm(outward, axis=1, keepdims=True)
+    outward *= np.sign(np.sum(outward * centre, axis=1))[:, None]  # away from the arch's centre
+    locations, ray_index, _ = mesh.ray.intersects_location(centre, outward, multiple_hits=False)
+    reach = np.full(len(idx), np.inf)
+    hit_z = np.full(len(idx), np.nan)
+    reach[ray_index] = np.linalg.norm(locations - centre[ray_index], axis=1)
+    hit_z[ray_index] = locations[:, 2]
+    # Plain wall within 0.5 mm of the aortic radius; a mouth reaches 2 mm past it (the
+    # fillet of the smooth union lies in between).
+    wall = reach < g.aorta.radii_mm[idx] + 0.5
+    mouth = reach > g.aorta.radii_mm[idx] + 2.0
+    top_z = float(np.max(hit_z[wall]))
+    first = int(np.argmax(mouth))
+    rim_before = np.flatnonzero(wall[:first])[-1]
+    rim_after = first + np.flatnonzero(wall[first:])[0]
+    origin_z = 0.5 * (hit_z[rim_before] + hit_z[rim_after])  # the mouth's two rims
+    lcca = g.branches["LCCA"]
+    j = g.ostium_index["LCCA"]
+    samples = lcca.points_mm[j + 40:j + 160:8]  # 10-40 mm past the ostium
+    lcca_diameter = 2.0 * float(np.mean(trimesh.proximity.closest_point(mesh, samples)[1]))
+    height = top_z - origin_z
+    return dict(arch_top_z_mm=top_z, bca_origin_z_mm=float(origin_z), bca_height_mm=height,
+                lcca_diameter_mm=lcca_diameter, ratio=height / lcca_diameter,
+                type=classify_arch(height, lcca_diameter))
 
 
 def main(argv=None) -> int:

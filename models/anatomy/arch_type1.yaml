@@ -3,21 +3,21 @@
 name: arch_type1
 mesh: arch_type1.obj
 units: mm
-sha256: 6087176bbf0f868fbdba6f864b6ff0460995eb1a56b328f11541c9376e2627df
+sha256: ca4860af8f54e27bec5013cfc5342b9a80ab5301ba83e2849a94dd4cf6dfe629
 start:
-  point: [26.812, 22.498, -38.336]
+  point: [26.812, 22.498, -37.087]
   direction: [0.0, 0.0, 1.0]
   bend_reference: [-0.766, -0.643, 0.0]
 target:
-  point: [3.578, 1.817, 65.78]
+  point: [1.426, 0.99, 65.739]
   tolerance_mm: 2.0
   branch: LCCA
 avoid:
 - name: LSA
-  center: [23.992, 13.384, 47.538]
+  center: [16.672, 12.897, 51.871]
   radius_mm: 4.75
 - name: BCA
-  center: [-20.851, -7.513, 51.153]
+  center: [-18.624, -14.577, 51.49]
   radius_mm: 6.05
 branches:
 - name: ascending_aorta
@@ -27,17 +27,17 @@ branches:
   point: [0.03, 0.025, 32.0]
   radius_mm: 13.85
 - name: descending_aorta
-  point: [26.812, 22.498, -38.336]
+  point: [26.812, 22.498, -37.087]
   radius_mm: 12.33
 - name: BCA
-  point: [-20.851, -7.513, 51.153]
+  point: [-18.624, -14.577, 51.49]
   radius_mm: 6.05
 - name: LCCA
-  point: [3.578, 1.817, 65.78]
+  point: [1.426, 0.99, 65.739]
   radius_mm: 3.75
 - name: LSA
-  point: [23.992, 13.384, 47.538]
+  point: [16.672, 12.897, 51.871]
   radius_mm: 4.75
 description: 'Generated type I adult aortic arch (drake_cath.anatomy.arch). Frame: x = patient left, y
   = posterior, z = superior, mm; origin between the ascending and descending aortic axes at the foot of
-  the arch. BCA ostium 3.7 mm below the top of the arch (0.50 LCCA diameters of 7.5 mm).'
+  the arch. BCA ostium 3.8 mm below the top of the arch (0.50 LCCA diameters of 7.5 mm).'
