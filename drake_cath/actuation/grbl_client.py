@@ -1,0 +1,345 @@
+"""A GRBL 1.1 client over pyserial (a port path or any pyserial URL).
+
+A reader thread splits what GRBL sends into response messages (`ok`, `error:N`), which
+pair one-to-one with the lines sent, and push messages (status reports, `ALARM:N`, the
+banner, `[MSG:...]`, `$x=val`, `[G54:...]`). Lines go out by send-response (the default,
+GRBL's recommendation) or by character counting against the 128-byte receive buffer.
+Realtime bytes (`?`, `!`, `~`, 0x18) are written between lines, never inside one.
+"""
+
+import dataclasses
+import queue
+import re
+import threading
+import time
+from typing import Callable
+
+import serial
+
+from drake_cath.actuation.grbl_codes import (GrblAlarm, GrblError, GrblNoBanner, GrblPortLost,
+                                             GrblTimeout)
+from drake_cath.errors import ActuationError
+
+RX_BUFFER_BYTES = 128
+MAX_LINE_CHARS = 80
+STATUS_QUERY, FEED_HOLD, CYCLE_RESUME, SOFT_RESET = b"?", b"!", b"~", b"\x18"
+_REALTIME_NAMES = {STATUS_QUERY: "?", FEED_HOLD: "!", CYCLE_RESUME: "~", SOFT_RESET: "0x18"}
+_BANNER = re.compile(r"^Grbl (\S+) \['\$' for help\]$")
+
+
+@dataclasses.dataclass(frozen=True)
+class GrblStatus:
+    state: str  # Idle, Run, Hold, Jog, Alarm, Door, Check, Home, Sleep
+    substate: int | None  # Hold:0 = hold complete, Hold:1 = decelerating
+    mpos: tuple[float, ...]
+    wco: tuple[float, ...] | None  # present in some reports only
+    feed: float
+    raw: str
+
+    @property
+    def is_stopped(self) -> bool:
+        return self.state in ("Idle", "Alarm", "Check", "Sleep") or (
+            self.state == "Hold" and self.substate == 0)
+
+
+def parse_status(text: str) -> GrblStatus:
+    fields = text.strip("<>").split("|")
+    state, _, sub = fields[0].partition(":")
+    values = {}
+    for field in fields[1:]:
+        name, _, data = field.partition(":")
+        values[name] = tuple(float(v) for v in data.split(",")) if data else ()
+    if "MPos" not in values:
+        raise ActuationError(f"GRBL status '{text}' has no MPos: set $10=1 "
+                             "(drake-cath execute --apply-settings).")
+    return GrblStatus(state=state, substate=int(sub) if sub else None, mpos=values["MPos"],
+                      wco=values.get("WCO"), feed=(values.get("FS") or values.get("F") or (0,))[0],
+                      raw=text)
+
+
+LogCallback = Callable[[str, str], None]  # (direction "tx" | "rx" | "rt", text)
+
+
+class GrblClient:
+    """One connection to a GRBL 1.1 controller; see the module docstring."""
+
+    def __init__(self, url: str, *, baud: int = 115200, log: LogCallback | None = None,
+                 banner_timeout_s: float = 2.5, response_timeout_s: float = 10.0):
+        self.url, self.baud = url, baud
+        self.banner_timeout_s, self.response_timeout_s = banner_timeout_s, response_timeout_s
+        self._log = log or (lambda direction, text: None)
+        self._serial = None
+        self._write_lock = threading.Lock()
+        self._responses: queue.Queue = queue.Queue()
+        self._statuses: queue.Queue = queue.Queue()
+        self._banners: queue.Queue = queue.Queue()
+        self._pushes: list[str] = []
+        self._lost: Exception | None = None
+        self._reader = None
+        self.alarm: int | None = None
+        self.banner = ""
+        self.wco = (0.0, 0.0, 0.0)
+        self.last_status: GrblStatus | None = None
+
+    # -- connection ------------------------------------------------------------------------
+    def connect(self) -> str:
+        """Opens the port and waits for the banner, soft-resetting once if none comes."""
+        try:
+            self._serial = serial.serial_for_url(self.url, baudrate=self.baud, timeout=0.05,
+                                                 write_timeout=2.0, exclusive=True)
+        except (serial.SerialException, OSError, ValueError) as e:
+            raise ActuationError(f"cannot open {self.url}: {e}. Check the cable and the port "
+                                 "(ls /dev/ttyACM* /dev/ttyUSB*), that no other program holds "
+                                 "it, and that you are in the dialout group.") from None
+        self._reader = threading.Thread(target=self._read_loop, name="grbl-reader", daemon=True)
+        self._reader.start()
+        banner = self._wait_banner(self.banner_timeout_s)
+        if banner is None:
+            self._log("event", f"no banner within {self.banner_timeout_s} s: soft reset")
+            self.realtime(SOFT_RESET)
+            banner = self._wait_banner(self.banner_timeout_s)
+        if banner is None:
+            self.close()
+            raise GrblNoBanner(
+                f"no GRBL banner from {self.url} within {self.banner_timeout_s} s, nor after a "
+                f"soft reset: check that the board runs GRBL 1.1 at {self.baud} baud, the USB "
+                "cable, and the port; nothing was sent to the robot.")
+        version = _BANNER.match(banner).group(1)
+        if not version.startswith("1.1"):
+            self.close()
+            raise ActuationError(f"{self.url} runs Grbl {version}; this tool speaks GRBL 1.1: "
+                                 "flash GRBL 1.1h (hardware/README.md).")
+        self.banner = banner
+        time.sleep(0.05)  # let an '$X to unlock' message that follows the banner arrive
+        self._drain(self._responses)
+        self.refresh_work_offset()
+        return banner
+
+    def close(self):
+        if self._serial is not None:
+            try:
+                self._serial.close()
+            except (serial.SerialException, OSError):
+                pass
+        if self._reader is not None and self._reader is not threading.current_thread():
+            self._reader.join(timeout=1)
+        self._serial = None
+
+    def __enter__(self):
+        self.connect()
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def _wait_banner(self, timeout_s: float) -> str | None:
+        try:
+            return self._banners.get(timeout=timeout_s)
+        except queue.Empty:
+            self._check_lost()
+            return None
+
+    # -- reading ---------------------------------------------------------------------------
+    def _read_loop(self):
+        buffer = b""
+        while self._serial is not None:
+            try:
+                chunk = self._serial.read(max(1, self._serial.in_waiting))
+            except (serial.SerialException, OSError, TypeError, AttributeError) as e:
+                if self._serial is not None:
+                    self._lost = e
+                    self._responses.put(("lost", str(e)))
+                    self._statuses.put(None)
+                return
+            buffer += chunk
+            while b"\n" in buffer:
+                raw, buffer = buffer.split(b"\n", 1)
+                line = raw.decode("ascii", "replace").strip()
+                if line:
+                    self._dispatch(line)
+
+    def _dispatch(self, line: str):
+        self._log("rx", line)
+        if line == "ok" or line.startswith("error:"):
+            self._responses.put(("ok", None) if line == "ok" else ("error", int(line[6:])))
+        elif line.startswith("<") and line.endswith(">"):
+            status = parse_status(line)
+            if status.wco is not None:
+                self.wco = status.wco
+            self.last_status = status
+            self._statuses.put(status)
+        elif line.startswith("ALARM:"):
+            self.alarm = int(line[6:])
+            self._responses.put(("alarm", self.alarm))
+        elif _BANNER.match(line):
+            self._banners.put(line)
+            self._responses.put(("banner", line))
+        else:
+            self._pushes.append(line)
+
+    def _check_lost(self):
+        if self._lost is not None:
+            raise GrblPortLost(f"the serial port {self.url} vanished ({self._lost}).")
+
+    # -- writing ---------------------------------------------------------------------------
+    def _write(self, data: bytes):
+        self._check_lost()
+        if self._serial is None:
+            raise GrblPortLost(f"the serial port {self.url} is not open.")
+        try:
+            with self._write_lock:
+                self._serial.write(data)
+        except (serial.SerialException, OSError) as e:
+            self._lost = e
+            raise GrblPortLost(f"the serial port {self.url} vanished ({e}).") from None
+
+    def realtime(self, command: bytes):
+        """`?`, `!`, `~` or 0x18: acted on at once by GRBL, never acknowledged."""
+        self._log("rt", _REALTIME_NAMES[command])
+        self._write(command)
+
+    def feed_hold(self):
+        self.realtime(FEED_HOLD)
+
+    def resume(self):
+        self.realtime(CYCLE_RESUME)
+
+    def soft_reset(self, timeout_s: float | None = None) -> list[int]:
+        """Sends 0x18 and waits for the banner; returns the alarm codes GRBL pushed meanwhile."""
+        self._drain(self._banners)
+        self._drain(self._responses)
+        self.realtime(SOFT_RESET)
+        deadline = time.monotonic() + (timeout_s or self.banner_timeout_s + 1.0)
+        alarms = []
+        while time.monotonic() < deadline:
+            try:
+                kind, value = self._responses.get(timeout=0.05)
+            except queue.Empty:
+                self._check_lost()
+                continue
+            if kind == "alarm":
+                alarms.append(value)
+            elif kind == "banner":
+                self._drain(self._banners)
+                time.sleep(0.05)
+                return alarms
+            elif kind == "lost":
+                self._check_lost()
+        raise GrblTimeout(f"no banner from {self.url} after a soft reset: power the "
+                          "controller down if the robot is moving.")
+
+    @staticmethod
+    def _drain(q: queue.Queue):
+        while True:
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                return
+
+    def send(self, line: str, *, timeout_s: float | None = None, poll_status_s: float = 0.0,
+             on_status: Callable[[GrblStatus], None] | None = None) -> list[str]:
+        """Send-response: one line, its push messages (e.g. `$$` output) until its `ok`."""
+        self.stream([line], timeout_s=timeout_s, poll_status_s=poll_status_s, on_status=on_status)
+        pushes, self._pushes = self._pushes, []
+        return pushes
+
+    def stream(self, lines: list[str], *, character_counting: bool = False,
+               timeout_s: float | None = None, poll_status_s: float = 0.0,
+               on_status: Callable[[GrblStatus], None] | None = None):
+        """Sends `lines`, each acknowledged; with character counting several may be in flight."""
+        budget = RX_BUFFER_BYTES - 1 if character_counting else 0
+        in_flight: list[tuple[str, int]] = []
+        pending = list(lines)
+        timeout_s = self.response_timeout_s if timeout_s is None else timeout_s
+        self._pushes = []
+        while pending or in_flight:
+            while pending and (not in_flight or
+                               sum(n for _, n in in_flight) + len(pending[0]) + 1 <= budget):
+                line = pending.pop(0)
+                if len(line) + 1 > MAX_LINE_CHARS:
+                    raise ActuationError(f"line '{line}' exceeds GRBL's {MAX_LINE_CHARS} "
+                                         "characters (internal error).")
+                self._log("tx", line)
+                self._write((line + "\n").encode("ascii"))
+                in_flight.append((line, len(line) + 1))
+            kind, value = self._wait_response(timeout_s, poll_status_s, on_status,
+                                              in_flight[0][0])
+            line, _ = in_flight.pop(0)
+            if kind == "error":
+                raise GrblError(value, line)
+
+    def _wait_response(self, timeout_s, poll_status_s, on_status, line):
+        deadline = time.monotonic() + timeout_s
+        next_poll = time.monotonic() + poll_status_s if poll_status_s else float("inf")
+        while True:
+            now = time.monotonic()
+            if now > deadline:
+                raise GrblTimeout(f"GRBL did not answer '{line}' within {timeout_s:.1f} s.")
+            if now >= next_poll:
+                self.realtime(STATUS_QUERY)
+                next_poll = now + poll_status_s
+            try:
+                kind, value = self._responses.get(timeout=0.02)
+            except queue.Empty:
+                if on_status is not None:
+                    while not self._statuses.empty():
+                        status = self._statuses.get_nowait()
+                        if status is not None:
+                            on_status(status)
+                continue
+            if kind in ("ok", "error"):
+                return kind, value
+            if kind == "alarm":
+                raise GrblAlarm(value)
+            if kind == "banner":
+                raise ActuationError(f"the controller reset itself while '{line}' was pending "
+                                     f"({value}): check its power and the USB cable.")
+            self._check_lost()
+
+    # -- queries ---------------------------------------------------------------------------
+    def status(self, timeout_s: float = 1.0) -> GrblStatus:
+        """Sends `?` and returns the next status report (GRBL may drop a `?`: retried once)."""
+        for _ in range(2):
+            self._drain(self._statuses)
+            self.realtime(STATUS_QUERY)
+            try:
+                status = self._statuses.get(timeout=timeout_s)
+            except queue.Empty:
+                continue
+            if status is None:
+                self._check_lost()
+            return status
+        self._check_lost()
+        raise GrblTimeout(f"no status report from {self.url} within {2 * timeout_s:.1f} s.")
+
+    def work_position(self, status: GrblStatus | None = None) -> tuple[float, ...]:
+        status = status or self.status()
+        return tuple(m - o for m, o in zip(status.mpos, self.wco))
+
+    def refresh_work_offset(self) -> tuple[float, ...]:
+        """WCO = G54 + G92 from `$#` (status reports carry WCO only now and then)."""
+        offsets = {}
+        for line in self.send("$#"):
+            match = re.match(r"^\[(G5[4-9]|G28|G30|G92|TLO|PRB):([^\]]*)\]$", line)
+            if match:
+                offsets[match.group(1)] = tuple(float(v) for v in match.group(2).split(":")[0]
+                                                .split(","))
+        g54, g92 = offsets.get("G54", (0.0,) * 3), offsets.get("G92", (0.0,) * 3)
+        self.wco = tuple(a + b for a, b in zip(g54, g92))
+        return self.wco
+
+    def read_settings(self) -> dict[int, float]:
+        settings = {}
+        for line in self.send("$$"):
+            match = re.match(r"^\$(\d+)=([-+]?[\d.]+)$", line)
+            if match:
+                settings[int(match.group(1))] = float(match.group(2))
+        return settings
+
+    def write_setting(self, number: int, value_text: str):
+        """`$N=value` by send-response (GRBL writes EEPROM with interrupts off)."""
+        self.send(f"${number}={value_text}")
+
+    def unlock(self):
+        self.send("$X")
+        self.alarm = None

@@ -1,0 +1,112 @@
+"""The JSONL run log: every line sent, every response, and the run's events, with timestamps and
+the plan step; and the state a `--resume` continues from.
+
+Each record is one JSON object per line: `t` (Unix seconds), `iso` (UTC), `kind`, `step`
+(the plan step being executed, or null before the plan), plus kind-specific fields:
+`tx` / `rx` / `rt` (`text`: a line sent, a line received, a realtime byte), `event`
+(`text`), `session` (plan, plan_sha256, mechanism, port), `zero` (work origin set at V(0)),
+`position_set` (work position set from the log), `step_start` (`target`), `step_done`
+(`wpos`, `mpos`), `stop` (`reason`, `position_known`, `wpos`, `message`), `complete`.
+Every record is flushed as written; step_done and stop are also fsync'ed, so a crash
+or a pulled cable leaves the log readable up to the last acknowledged step.
+"""
+
+import dataclasses
+import datetime
+import hashlib
+import json
+import os
+import time
+from pathlib import Path
+
+from drake_cath.errors import ActuationError
+
+
+def file_sha256(path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+class RunLog:
+    def __init__(self, path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "a", encoding="utf-8")
+        self.step: int | None = None
+
+    def write(self, kind: str, durable: bool = False, **fields):
+        now = time.time()
+        record = {"t": round(now, 6),
+                  "iso": datetime.datetime.fromtimestamp(now, datetime.UTC).isoformat(
+                      timespec="milliseconds"),
+                  "kind": kind, "step": self.step, **fields}
+        self._file.write(json.dumps(record) + "\n")
+        self._file.flush()
+        if durable:
+            os.fsync(self._file.fileno())
+
+    def serial_callback(self, direction: str, text: str):
+        """For GrblClient(log=...): one record per line sent or received."""
+        self.write(direction, text=text)
+
+    def close(self):
+        if not self._file.closed:
+            self._file.flush()
+            self._file.close()
+
+
+def read_log(path) -> list[dict]:
+    """All complete records; a last line cut short by a crash is ignored."""
+    path = Path(path)
+    if not path.is_file():
+        raise ActuationError(f"run log not found: {path}")
+    records = []
+    lines = path.read_text(encoding="utf-8").splitlines()
+    for number, line in enumerate(lines, start=1):
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError:
+            if number == len(lines):
+                break
+            raise ActuationError(f"{path}:{number} is not a JSON record: is it a drake-cath "
+                                 "execute log?") from None
+    return records
+
+
+@dataclasses.dataclass
+class ResumeState:
+    plan_sha256: str | None
+    stage_position_at_start_mm: float | None
+    last_done_step: int | None  # None: the origin was never set (nothing moved)
+    position_known: bool
+    wpos: tuple[float, float] | None  # last known work position (x mm, y deg)
+    completed: bool
+    stop_reason: str
+
+
+def resume_state(records: list[dict]) -> ResumeState:
+    state = ResumeState(plan_sha256=None, stage_position_at_start_mm=None, last_done_step=None,
+                        position_known=True, wpos=None, completed=False, stop_reason="")
+    for r in records:
+        kind = r.get("kind")
+        if kind == "session":
+            state.plan_sha256 = r.get("plan_sha256")
+            state.stage_position_at_start_mm = r.get("stage_position_at_start_mm")
+            state.completed = False
+        elif kind == "zero":
+            state.last_done_step, state.position_known, state.wpos = 0, True, (0.0, 0.0)
+        elif kind == "position_set":
+            state.position_known, state.wpos = True, tuple(r["wpos"])
+        elif kind == "step_start":
+            state.position_known = False  # moving: unknown until done or a clean stop
+        elif kind == "step_done":
+            state.last_done_step, state.position_known = r["step"], True
+            state.wpos = tuple(r["wpos"])
+        elif kind == "stop":
+            state.position_known = bool(r.get("position_known"))
+            state.wpos = tuple(r["wpos"]) if r.get("wpos") is not None else state.wpos
+            state.stop_reason = r.get("reason", "")
+        elif kind == "complete":
+            state.completed = True
+    if state.last_done_step is None:
+        state.position_known = True  # the origin was never set, so nothing was moved
+    return state
