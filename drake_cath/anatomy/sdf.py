@@ -1,0 +1,328 @@
+"""Smooth signed distance to a vessel wall: a tricubic B-spline over a sparse narrow-band grid.
+
+The exact distance to a triangle mesh is only C⁰ across the medial sheets that start at every
+concave edge (inside a faceted tube: every longitudinal edge), which stalls gradient-based
+solvers. This field is a cubic B-spline in each axis, so d and ∇d are continuous (C²
+inside the grid) and cheap to evaluate for many points at once.
+
+Construction (all in the anatomy frame A, metres, positive inside):
+- The region the tools can reach (a box) is cut into bricks of `brick`³ cells of size h.
+- The exact distance at each brick centre tells, by the 1-Lipschitz bound, which bricks can
+  hold a point with d > -band; only those are stored ("active").
+- In an active brick the exact distance is sampled at the nodes the brick's cells need,
+  and turned into B-spline coefficients with the local quasi-interpolant
+  c = (-f[i-1] + 8 f[i] - f[i+1]) / 6 per axis, which reproduces cubics (O(h⁴) error on
+  smooth parts) without solving a global system across bricks. Neighbouring bricks compute
+  identical coefficients on their shared nodes, so the field is seamless across bricks.
+- Elsewhere (an inactive brick, or outside the box) the value is a conservative negative
+  number, min(coarse B-spline of the brick-centre distances, -band) minus the distance to the
+  box, whose gradient points back toward the lumen.
+
+The exact distance comes from libigl's AABB point-triangle query (pseudonormal sign), which
+measured ~30x faster per point than Drake's QueryObject query on the same mesh; both are exact.
+"""
+
+import dataclasses
+import hashlib
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+FORMAT_VERSION = 3
+
+# Weights of a uniform cubic B-spline on its four control points, and their derivatives.
+
+
+def _bspline_weights(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """t (n,) in [0, 1) -> weights (n, 4) and d/dt weights (n, 4)."""
+    t2, t3 = t * t, t * t * t
+    s = 1.0 - t
+    w = np.stack([s * s * s, 3 * t3 - 6 * t2 + 4, -3 * t3 + 3 * t2 + 3 * t + 1, t3], axis=1) / 6
+    dw = np.stack([-s * s, 3 * t2 - 4 * t, -3 * t2 + 2 * t + 1, t2], axis=1) / 2
+    return w, dw
+
+
+def _quasi_interpolate(samples: np.ndarray, axes: tuple[int, ...]) -> np.ndarray:
+    """Applies (-1, 8, -1)/6 along each axis; each output is one node shorter at both ends."""
+    c = samples
+    for axis in axes:
+        n = c.shape[axis]
+        lo = np.take(c, np.arange(0, n - 2), axis=axis)
+        mid = np.take(c, np.arange(1, n - 1), axis=axis)
+        hi = np.take(c, np.arange(2, n), axis=axis)
+        c = (8.0 * mid - lo - hi) / 6.0
+    return c
+
+
+_OFFSETS_CACHE: dict[tuple, np.ndarray] = {}
+
+
+def _tricubic(coeffs_flat, base, strides, t, h):
+    """Evaluates B-splines whose 4x4x4 control points start at flat index `base` (n,)."""
+    key = tuple(int(s) for s in strides)
+    offsets = _OFFSETS_CACHE.get(key)
+    if offsets is None:
+        a = np.arange(4)
+        offsets = (a[:, None, None] * key[0] + a[None, :, None] * key[1]
+                   + a[None, None, :] * key[2]).ravel()
+        _OFFSETS_CACHE[key] = offsets
+    n = len(base)
+    c = coeffs_flat[base[:, None] + offsets[None, :]].astype(float).reshape(n, 16, 4)
+    # Contract z, then y, then x, carrying each axis' weight and its derivative (index 0 / 1).
+    X, Y, Z = (np.stack(_bspline_weights(t[:, k]), axis=-1) for k in range(3))  # (n, 4, 2)
+    cz = (c @ Z).reshape(n, 4, 4, 2).transpose(0, 1, 3, 2)  # (n, a, kz, b)
+    cyz = (cz @ Y[:, None]).reshape(n, 4, 4)  # (n, a, 2*kz + ky)
+    r = X.transpose(0, 2, 1) @ cyz  # (n, kx, 2*kz + ky)
+    value = r[:, 0, 0]
+    grad = np.stack([r[:, 1, 0], r[:, 0, 1], r[:, 0, 2]], axis=1) / h
+    return value, grad
+
+
+@dataclasses.dataclass
+class FieldStats:
+    build_s: float = 0.0
+    exact_queries: int = 0
+    active_bricks: int = 0
+    total_bricks: int = 0
+    spacing_m: float = 0.0
+    band_m: float = 0.0
+    from_cache: bool = False
+
+
+class SmoothSignedDistance:
+    """d(p_A) and ∇d(p_A) in the anatomy frame A (metres), positive inside the lumen."""
+
+    def __init__(self, origin, spacing, brick, brick_index, coeffs, coarse_coeffs, band,
+                 stats: FieldStats | None = None):
+        self.origin = np.asarray(origin, float)
+        self.h = float(spacing)
+        self.brick = int(brick)
+        self.brick_index = np.asarray(brick_index, np.int32)  # (nbx, nby, nbz), -1 = inactive
+        self.num_bricks = np.array(self.brick_index.shape)
+        self.coeffs = np.ascontiguousarray(coeffs, np.float32)  # (active, S, S, S), S = brick+3
+        self.coarse = np.ascontiguousarray(coarse_coeffs, float)  # (nbx+2, nby+2, nbz+2)
+        self.band = float(band)
+        self.box_lo = self.origin
+        self.box_hi = self.origin + self.num_bricks * self.brick * self.h
+        self.stats = stats or FieldStats()
+        S = self.brick + 3
+        self._strides = np.array([S * S, S, 1])
+        self._coarse_strides = np.array(self.coarse.strides) // self.coarse.itemsize
+
+    # -- evaluation ---------------------------------------------------------------------------
+    def __call__(self, p_A) -> tuple[np.ndarray, np.ndarray]:
+        p = np.atleast_2d(np.asarray(p_A, float))
+        u = (p - self.origin) / self.h
+        cell = np.floor(u).astype(np.int64)
+        brick = cell // self.brick
+        in_box = np.all((brick >= 0) & (brick < self.num_bricks), axis=1)
+        ids = np.full(len(p), -1, np.int64)
+        b = brick[in_box]
+        ids[in_box] = self.brick_index[b[:, 0], b[:, 1], b[:, 2]]
+        fine = ids >= 0
+        d = np.empty(len(p))
+        grad = np.empty_like(p)
+        if fine.any():
+            local = cell[fine] - brick[fine] * self.brick
+            base = ids[fine] * self._strides[0] * (self.brick + 3) + local @ self._strides
+            d[fine], grad[fine] = _tricubic(self.coeffs.reshape(-1), base, self._strides,
+                                            u[fine] - cell[fine], self.h)
+        if (~fine).any():
+            d[~fine], grad[~fine] = self._conservative(p[~fine])
+        return d, grad
+
+    def covers(self, p_A) -> np.ndarray:
+        """True where the fine field (not the conservative fallback) answers."""
+        brick = np.floor((np.atleast_2d(p_A) - self.origin) / (self.h * self.brick)).astype(int)
+        inside = np.all((brick >= 0) & (brick < self.num_bricks), axis=1)
+        out = np.zeros(len(brick), bool)
+        b = brick[inside]
+        out[inside] = self.brick_index[b[:, 0], b[:, 1], b[:, 2]] >= 0
+        return out
+
+    def _coarse_eval(self, p):
+        H = self.brick * self.h
+        # Coarse nodes sit at brick centres; control point k is node k-1.
+        u = (p - self.origin) / H - 0.5
+        u = np.clip(u, 0.0, self.num_bricks - 1 - 1e-9)  # build() makes num_bricks >= 2
+        cell = np.floor(u).astype(np.int64)
+        return _tricubic(self.coarse.reshape(-1), cell @ self._coarse_strides,
+                         self._coarse_strides, u - cell, H)
+
+    def _conservative(self, p):
+        """Beyond the narrow band: never less negative than -band, pushed toward the lumen."""
+        p_box = np.clip(p, self.box_lo, self.box_hi)
+        d, grad = self._coarse_eval(p_box)
+        d = np.minimum(d, -self.band)
+        outside = p - p_box
+        gap = np.linalg.norm(outside, axis=1)
+        away = gap > 0
+        grad[away] = -outside[away] / gap[away, None]
+        return d - gap, grad
+
+    def signed_distance(self, p_A):
+        return self(p_A)
+
+    # -- construction -------------------------------------------------------------------------
+    @classmethod
+    def build(cls, exact_distance, box_lo, box_hi, spacing, band, brick=8, seed=None,
+              reach=np.inf, chunk=400_000):
+        """exact_distance: (n,3) m -> (n,) m positive inside. Box in frame A, metres.
+
+        With a `seed` point (the tools' start), only bricks within `reach` of it along the
+        lumen (plus the band around them) are stored: the rest of the box is out of reach.
+        """
+        start = time.perf_counter()
+        h, B = float(spacing), int(brick)
+        box_lo = np.asarray(box_lo, float)
+        extent = np.asarray(box_hi, float) - box_lo
+        nb = np.maximum(np.ceil(extent / (B * h)).astype(int), 2)
+        H = B * h
+        # Coarse samples at brick centres, padded by two on each side for the coarse spline.
+        grids = [np.arange(-2, n + 2) for n in nb]
+        J = np.stack(np.meshgrid(*grids, indexing="ij"), axis=-1).reshape(-1, 3)
+        coarse_samples = _chunked(exact_distance, box_lo + (J + 0.5) * H, chunk)
+        coarse_samples = coarse_samples.reshape([n + 4 for n in nb])
+        queries = len(J)
+        centre_d = coarse_samples[2:-2, 2:-2, 2:-2]
+        half_diagonal = 0.5 * np.sqrt(3.0) * H
+        active = centre_d > -(band + half_diagonal + 1e-12)
+        if seed is not None:
+            active &= _reachable(centre_d > -half_diagonal, box_lo, H, seed, reach, band)
+        brick_index = np.full(nb, -1, np.int32)
+        brick_index[active] = np.arange(active.sum())
+        # Sample nodes b*B-2 .. b*B+B+2 of every active brick, each distinct node once.
+        bricks = np.argwhere(active)
+        span = np.arange(-2, B + 3)
+        local = np.stack(np.meshgrid(span, span, span, indexing="ij"), axis=-1).reshape(-1, 3)
+        dims = nb * B + 6
+        nodes = (bricks[:, None, :] * B + local[None, :, :]).reshape(-1, 3) + 2
+        flat = np.ravel_multi_index(nodes.T, dims)
+        unique, inverse = np.unique(flat, return_inverse=True)
+        uq = np.stack(np.unravel_index(unique, dims), axis=1) - 2
+        values = _chunked(exact_distance, box_lo + uq * h, chunk)
+        queries += len(unique)
+        samples = values[inverse].reshape(len(bricks), B + 5, B + 5, B + 5)
+        coeffs = _quasi_interpolate(samples, axes=(1, 2, 3)).astype(np.float32)
+        coarse = _quasi_interpolate(coarse_samples, axes=(0, 1, 2))
+        stats = FieldStats(build_s=time.perf_counter() - start, exact_queries=queries,
+                           active_bricks=int(active.sum()), total_bricks=int(np.prod(nb)),
+                           spacing_m=h, band_m=float(band))
+        return cls(box_lo, h, B, brick_index, coeffs, coarse, band, stats)
+
+    # -- disk cache ---------------------------------------------------------------------------
+    def save(self, path: Path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez(tmp, origin=self.origin, spacing=self.h, brick=self.brick,
+                 brick_index=self.brick_index, coeffs=self.coeffs, coarse=self.coarse,
+                 band=self.band, stats=json.dumps(dataclasses.asdict(self.stats)))
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path: Path):
+        with np.load(path) as z:
+            stats = FieldStats(**json.loads(str(z["stats"])))
+            stats.from_cache = True
+            return cls(z["origin"], float(z["spacing"]), int(z["brick"]), z["brick_index"],
+                       z["coeffs"], z["coarse"], float(z["band"]), stats)
+
+
+def _reachable(lumen, box_lo, H, seed, reach, band):
+    """Bricks within `reach` of `seed` along lumen bricks, dilated by the band."""
+    from scipy import ndimage
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    cells = np.argwhere(lumen)
+    reached = np.zeros(lumen.shape, bool)
+    if len(cells) == 0:
+        return reached
+    seed_cell = np.floor((np.asarray(seed) - box_lo) / H).astype(int)
+    start = int(np.argmin(np.linalg.norm(cells - seed_cell, axis=1)))
+    number = np.full(lumen.shape, -1, np.int64)
+    number[tuple(cells.T)] = np.arange(len(cells))
+    rows, cols, lengths = [], [], []
+    for step in np.argwhere(np.ones((3, 3, 3), bool)) - 1:
+        if not step.any():
+            continue
+        other = cells + step
+        ok = np.all((other >= 0) & (other < lumen.shape), axis=1)
+        j = np.full(len(cells), -1)
+        j[ok] = number[tuple(other[ok].T)]
+        ok &= j >= 0
+        rows.append(np.nonzero(ok)[0])
+        cols.append(j[ok])
+        lengths.append(np.full(ok.sum(), H * np.linalg.norm(step)))
+    graph = coo_matrix((np.concatenate(lengths), (np.concatenate(rows), np.concatenate(cols))),
+                       shape=(len(cells), len(cells))).tocsr()
+    # Brick-centre paths overestimate the lumen path by at most a brick diagonal per corner.
+    distance = dijkstra(graph, indices=start, limit=reach + 2 * np.sqrt(3) * H)
+    reached[tuple(cells[np.isfinite(distance)].T)] = True
+    dilation = int(np.ceil(band / H))
+    return ndimage.binary_dilation(reached, iterations=dilation)
+
+
+def _chunked(fn, points, chunk):
+    return np.concatenate([fn(points[i:i + chunk]) for i in range(0, len(points), chunk)]
+                          or [np.empty(0)])
+
+
+def cache_dir() -> Path:
+    root = os.environ.get("DRAKE_CATH_CACHE")
+    return (Path(root) if root else Path.home() / ".cache" / "drake_cath") / "sdf"
+
+
+def cache_key(mesh_sha256: str, frame: str, box_lo, box_hi, spacing, band, brick, seed,
+              reach) -> str:
+    """The field depends on the mesh (as repaired, in frame A), the region and resolution."""
+    def um(x):
+        return np.round(np.asarray(x, float) * 1e6).astype(int).tolist()
+    description = json.dumps({
+        "format": FORMAT_VERSION, "mesh": mesh_sha256, "frame": frame,
+        "box_lo_um": um(box_lo), "box_hi_um": um(box_hi), "spacing_nm": int(round(spacing * 1e9)),
+        "band_um": um(band), "brick": int(brick),
+        "seed_um": None if seed is None else um(seed),
+        "reach_um": None if not np.isfinite(reach) else um(reach)}, sort_keys=True)
+    return hashlib.sha256(description.encode()).hexdigest()[:32]
+
+
+def cached_field(exact_distance, mesh_sha256, box_lo, box_hi, spacing, band, brick=8,
+                 seed=None, reach=np.inf, frame="A", use_cache=True) -> SmoothSignedDistance:
+    """Loads the field from the disk cache, or builds and stores it."""
+    key = cache_key(mesh_sha256, frame, box_lo, box_hi, spacing, band, brick, seed, reach)
+    path = cache_dir() / f"{key}.npz"
+    if use_cache and path.is_file():
+        try:
+            return SmoothSignedDistance.load(path)
+        except (OSError, ValueError, KeyError, EOFError):
+            pass  # a truncated or stale file: rebuild it
+    field = SmoothSignedDistance.build(exact_distance, box_lo, box_hi, spacing, band, brick,
+                                       seed=seed, reach=reach)
+    if use_cache:
+        try:
+            field.save(path)
+        except OSError:
+            pass  # a read-only cache only costs time
+    return field
+
+
+class IglExactDistance:
+    """Exact signed distance to a closed, outward-wound triangle mesh (metres, positive inside)."""
+
+    def __init__(self, vertices, faces):
+        import igl
+        self._igl = igl
+        self.V = np.ascontiguousarray(vertices, float)
+        self.F = np.ascontiguousarray(faces, np.int64)
+
+    def __call__(self, p):
+        p = np.ascontiguousarray(np.atleast_2d(p), float)
+        if len(p) == 0:
+            return np.empty(0)
+        s = self._igl.signed_distance(p, self.V, self.F,
+                                      self._igl.SIGNED_DISTANCE_TYPE_PSEUDONORMAL)[0]
+        return -np.asarray(s, float)
