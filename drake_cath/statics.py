@@ -1,0 +1,284 @@
+"""Constrained equilibrium of N telescoping pre-bent tools as a Drake MathematicalProgram.
+
+    min_γ  U(γ) = Σ_s Σ_{j on s} ½ (γ_s - γ̄_js)ᵀ K_js (γ_s - γ̄_js)  -  Σ_k m_k g·p_k  -  F·p_tip
+    s.t.   d(p_k) ≥ r_k   for every node k ≥ 1 (inside the lumen)
+
+Corrections to the paper (DESIGN.md): the rest curvature γ̄ enters the energy (eq. 2 lacks
+it); K = diag(EI, EI, GJ)/l with GJ = EI/(1+ν); gravity enters with a minus sign. The
+telescoping constraint (eq. 3) is eliminated: where tools overlap they share one centreline
+and so one γ per segment, and their energies add there. Tool j, rotated by θ_j at the base,
+contributes its rest curvature rotated by Rz(θ_j) into the shared chain frame; this is the
+same shape as rotating the base, and it assumes overlapping tools twist together.
+
+Masses are lumped at nodes (half a segment each side): with the exact chord this converges
+at second order to the elastica.
+"""
+
+import dataclasses
+import time
+from typing import Optional, Sequence
+
+import numpy as np
+from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.solvers import (IpoptSolver, MathematicalProgram, SnoptSolver, SolverOptions)
+
+from drake_cath.kinematics import ChainState, rotation_about_z
+from drake_cath.lumen import FreeSpace, Lumen
+from drake_cath.tools import ToolSpec, segment_properties
+
+# A node within this distance of its wall limit counts as touching it.
+CONTACT_TOLERANCE_M = 1e-6
+# A solve whose worst wall violation exceeds this is a failure (tighter than any check).
+FEASIBILITY_TOLERANCE_M = 1e-8
+
+
+@dataclasses.dataclass
+class StaticsResult:
+    success: bool
+    status: str
+    solver: str
+    segments: list[int]
+    rotations_rad: list[float]
+    energy_J: float
+    max_violation_m: float
+    solve_time_s: float
+    gamma: Optional[np.ndarray] = None  # (M_max, 3), None when the solve failed
+    p_W: Optional[np.ndarray] = None  # (M_max+1, 3)
+    R_W: Optional[np.ndarray] = None  # (M_max+1, 3, 3)
+    contact_nodes: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, int))
+    # The solver's last iterate, kept for diagnosis even when the solve failed.
+    last_iterate: Optional[np.ndarray] = None
+
+    @property
+    def p_tip_W(self) -> Optional[np.ndarray]:
+        return None if self.p_W is None else self.p_W[self.segments[0]]
+
+    @property
+    def R_tip_W(self) -> Optional[np.ndarray]:
+        return None if self.R_W is None else self.R_W[self.segments[0]]
+
+    def tool_nodes(self, j: int) -> np.ndarray:
+        """Node positions of tool j (node 0 at the base)."""
+        return self.p_W[: self.segments[j] + 1]
+
+
+@dataclasses.dataclass
+class ChainProblem:
+    """Everything about one (segments, rotations) configuration that does not depend on γ."""
+    segments: list[int]
+    rotations_rad: list[float]
+    Q: np.ndarray  # (3M,) diagonal of the energy Hessian
+    gamma_rest: np.ndarray  # (M, 3): the minimiser of the elastic energy alone
+    elastic_offset: float  # energy at gamma_rest of the quadratic part
+    node_force_W: np.ndarray  # (M+1, 3) constant force on each node (gravity + tip load)
+    node_radius: np.ndarray  # (M+1,) wall clearance each node needs
+
+    @property
+    def num_segments(self) -> int:
+        return len(self.gamma_rest)
+
+
+class TelescopingStatics:
+    """Equilibrium of telescoping tools from a fixed introducer at (p_WB, R_WB)."""
+
+    def __init__(self, tools: Sequence[ToolSpec], segment_length_m: float, p_WB, R_WB,
+                 lumen: Optional[Lumen] = None, gravity_W=(0.0, 0.0, -9.81),
+                 solver: str = "snopt"):
+        if solver not in ("snopt", "ipopt"):
+            raise ValueError(f"solver must be 'snopt' or 'ipopt', got {solver!r}")
+        self.tools = list(tools)
+        self.l = float(segment_length_m)
+        self.p_WB = np.asarray(p_WB, float)
+        self.R_WB = np.asarray(R_WB, float)
+        self.lumen = lumen if lumen is not None else FreeSpace()
+        self.has_walls = not isinstance(self.lumen, FreeSpace)
+        self.gravity_W = np.asarray(gravity_W, float)
+        self.solver_name = solver
+        self._solver = SnoptSolver() if solver == "snopt" else IpoptSolver()
+
+    # ---- the model ---------------------------------------------------------------------
+
+    def problem(self, segments: Sequence[int], rotations_rad: Sequence[float],
+                tip_force_W=None) -> ChainProblem:
+        segments = [int(m) for m in segments]
+        if len(segments) != len(self.tools) or len(rotations_rad) != len(self.tools):
+            raise ValueError("need one segment count and one rotation per tool")
+        if min(segments) < 1:
+            raise ValueError("every tool needs at least one segment inserted")
+        M = max(segments)
+        stiffness = np.zeros((M, 3))
+        moment = np.zeros((M, 3))  # Σ K γ̄
+        offset = 0.0
+        mass = np.zeros(M)
+        radius = np.zeros(M + 1)
+        for tool, m, theta in zip(self.tools, segments, rotations_rad):
+            K, rest = segment_properties(tool, m, self.l)
+            rest = rest @ rotation_about_z(theta).T
+            stiffness[:m] += K
+            moment[:m] += K * rest
+            offset += 0.5 * np.sum(K * rest * rest)
+            mass[:m] += tool.mass_per_length() * self.l
+            radius[: m + 1] = np.maximum(radius[: m + 1], tool.radius_m)
+        gamma_rest = moment / stiffness
+        elastic_offset = offset - 0.5 * np.sum(stiffness * gamma_rest**2)
+        node_mass = np.zeros(M + 1)
+        node_mass[:-1] += 0.5 * mass
+        node_mass[1:] += 0.5 * mass
+        force = node_mass[:, None] * self.gravity_W
+        if tip_force_W is not None:
+            force[segments[0]] += np.asarray(tip_force_W, float)
+        return ChainProblem(segments, [float(t) for t in rotations_rad], stiffness.ravel(),
+                            gamma_rest, elastic_offset, force, radius)
+
+    def chain(self, gamma) -> ChainState:
+        return ChainState(gamma, self.l, self.p_WB, self.R_WB)
+
+    def energy(self, problem: ChainProblem, gamma, chain: Optional[ChainState] = None) -> float:
+        chain = chain or self.chain(gamma)
+        dg = np.ravel(gamma) - problem.gamma_rest.ravel()
+        elastic = 0.5 * np.sum(problem.Q * dg * dg) + problem.elastic_offset
+        return float(elastic - np.sum(problem.node_force_W * chain.p_W))
+
+    def wall_clearance(self, problem: ChainProblem, chain: ChainState):
+        """d(p_k) - r_k for nodes 1..M (m) and its gradient (M, 3M)."""
+        d, grad = self.lumen.signed_distance(chain.p_W[1:])
+        J = chain.flat_jacobian()[1:]
+        return d - problem.node_radius[1:], np.einsum("ki,kij->kj", grad, J)
+
+    # ---- warm starts -------------------------------------------------------------------
+
+    def initial_guess(self, problem: ChainProblem, warm_start: Optional[StaticsResult]):
+        """The previous shape, truncated or extended: a newly inserted segment continues the
+        tip (copies the last segment's bending). Cold: the unconstrained rest shape."""
+        M = problem.num_segments
+        if warm_start is None or warm_start.gamma is None:
+            return problem.gamma_rest.copy()
+        previous = warm_start.gamma
+        if len(previous) >= M:
+            return previous[:M].copy()
+        extension = np.repeat(previous[-1:], M - len(previous), axis=0)
+        return np.vstack([previous, extension])
+
+    # ---- the MathematicalProgram -------------------------------------------------------
+
+    def build_program(self, problem: ChainProblem):
+        """The MathematicalProgram of one configuration; returns (prog, gamma variables)."""
+        M = problem.num_segments
+        prog = MathematicalProgram()
+        gamma = prog.NewContinuousVariables(3 * M, "gamma")
+        # Costs are scaled to O(γ²) for the solver; energies are reported unscaled.
+        scale = 1.0 / np.max(problem.Q)
+        b = -problem.Q * problem.gamma_rest.ravel()
+        c = 0.5 * np.sum(problem.Q * problem.gamma_rest.ravel() ** 2)
+        prog.AddQuadraticCost(np.diag(problem.Q * scale), b * scale, c * scale, gamma,
+                              is_convex=True)
+        cache = _ChainCache(self)
+        if np.any(problem.node_force_W):
+            def potential(x):
+                chain, value, jac = cache.get(x)
+                energy = -np.sum(problem.node_force_W * chain.p_W)
+                grad = -np.einsum("ki,kij->j", problem.node_force_W, chain.flat_jacobian())
+                return _wrap(x, value, jac, np.array([energy * scale]), grad[None, :] * scale)[0]
+            prog.AddCost(potential, gamma)
+        if self.has_walls:
+            inv_l = 1.0 / self.l
+
+            def clearance(x):
+                chain, value, jac = cache.get(x)
+                g, dg = self.wall_clearance(problem, chain)
+                return _wrap(x, value, jac, g * inv_l, dg * inv_l)
+            prog.AddConstraint(clearance, np.zeros(M), np.full(M, np.inf), gamma,
+                               description="lumen")
+        return prog, gamma
+
+    def solver_options(self) -> SolverOptions:
+        options = SolverOptions()
+        if self.solver_name == "snopt":
+            sid = SnoptSolver.id()
+            options.SetOption(sid, "Major optimality tolerance", 1e-7)
+            options.SetOption(sid, "Major feasibility tolerance", 1e-10)
+            options.SetOption(sid, "Minor feasibility tolerance", 1e-10)
+            options.SetOption(sid, "Major iterations limit", 3000)
+            options.SetOption(sid, "Iterations limit", 100000)
+        else:
+            iid = IpoptSolver.id()
+            options.SetOption(iid, "tol", 1e-12)
+            options.SetOption(iid, "constr_viol_tol", 1e-10)
+            options.SetOption(iid, "acceptable_iter", 0)
+            options.SetOption(iid, "max_iter", 3000)
+            options.SetOption(iid, "print_level", 0)
+        return options
+
+    def solve(self, segments: Sequence[int], rotations_rad: Sequence[float],
+              warm_start: Optional[StaticsResult] = None, tip_force_W=None) -> StaticsResult:
+        start = time.perf_counter()
+        problem = self.problem(segments, rotations_rad, tip_force_W)
+        prog, gamma = self.build_program(problem)
+        guess = self.initial_guess(problem, warm_start).ravel()
+        result = self._solver.Solve(prog, guess, self.solver_options())
+        x = result.GetSolution(gamma)
+        return self.make_result(problem, x, result.is_success(),
+                                _status_text(result), time.perf_counter() - start)
+
+    def make_result(self, problem: ChainProblem, x, solver_success: bool, status: str,
+                    solve_time_s: float, solver: Optional[str] = None) -> StaticsResult:
+        """Checks a candidate equilibrium independently of the solver and packages it."""
+        x = np.asarray(x, float)
+        chain = self.chain(x)
+        if self.has_walls:
+            clearance, _ = self.wall_clearance(problem, chain)
+        else:
+            clearance = np.full(problem.num_segments, np.inf)
+        violation = float(max(0.0, -np.min(clearance)))
+        finite = bool(np.all(np.isfinite(x)))
+        success = solver_success and finite and violation <= FEASIBILITY_TOLERANCE_M
+        if solver_success and not success:
+            status += f"; rejected: wall violation {violation:.3g} m"
+        out = StaticsResult(
+            success=success, status=status, solver=solver or self.solver_name,
+            segments=problem.segments, rotations_rad=problem.rotations_rad,
+            energy_J=self.energy(problem, x, chain) if finite else float("nan"),
+            max_violation_m=violation, solve_time_s=solve_time_s, last_iterate=x.reshape(-1, 3))
+        if success:
+            out.gamma = x.reshape(-1, 3)
+            out.p_W, out.R_W = chain.p_W, chain.R_W
+            out.contact_nodes = 1 + np.flatnonzero(clearance <= CONTACT_TOLERANCE_M)
+        return out
+
+
+class _ChainCache:
+    """One chain evaluation per x, shared by the cost and the constraint."""
+
+    def __init__(self, statics: TelescopingStatics):
+        self.statics = statics
+        self.key = None
+        self.entry = None
+
+    def get(self, x):
+        if x.dtype == object:
+            value, jac = ExtractValue(x).ravel(), ExtractGradient(x)
+        else:
+            value, jac = np.asarray(x, float), None
+        key = value.tobytes()
+        if key != self.key:
+            self.key, self.entry = key, self.statics.chain(value)
+        return self.entry, value, jac
+
+
+def _wrap(x, value, jac, y, dy_dx):
+    """Returns y as floats, or as AutoDiff with the chain rule through x's own gradient."""
+    if jac is None:
+        return y
+    return InitializeAutoDiff(y, dy_dx @ jac).ravel()
+
+
+def _status_text(result) -> str:
+    text = result.get_solution_result().name
+    details = result.get_solver_details()
+    info = getattr(details, "info", None)
+    if info is not None:
+        text += f" (info {info})"
+    status = getattr(details, "status", None)
+    if status is not None and info is None:
+        text += f" (status {status})"
+    return text

@@ -1,0 +1,173 @@
+"""`drake-cath validate`: the statics against exact results.
+
+- Horizontal cantilevers under self-weight (β = qL³/EI) and an end load (α = PL²/EI) at
+  N = 10, 20, 40 segments, against the inextensible-elastica reference
+  (../shared/reference/elastica_cantilever_results.json: scipy solve_bvp at 1e-10).
+- An unloaded pre-bent tool: an exact circular arc.
+- Two aligned planar pre-curved tools overlapping: an arc of κ = Σ EI_j κ_j / Σ EI_j, and
+  telescoped (inner tool extended): two tangent arcs.
+"""
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from drake_cath.errors import DrakeCathError
+from drake_cath.statics import TelescopingStatics
+from drake_cath.tools import Material, TipSection, ToolSpec
+
+GRAVITY = 9.81
+CANTILEVER_LOADS = {"udl": (1, 5, 10, 20), "end": (1, 2, 5, 10)}
+SEGMENT_COUNTS = (10, 20, 40)
+REFERENCE_NAME = "elastica_cantilever_results.json"
+
+
+def default_reference_path() -> Path:
+    return Path(__file__).resolve().parents[2] / "shared" / "reference" / REFERENCE_NAME
+
+
+def load_reference(path=None) -> dict:
+    path = Path(path) if path else default_reference_path()
+    if not path.is_file():
+        raise DrakeCathError(f"reference results not found at {path}; pass --reference PATH "
+                             f"to {REFERENCE_NAME}")
+    return {(r["case"], float(r["load"])): r for r in json.loads(path.read_text())}
+
+
+def synthetic_tool(EI: float, mass_per_length: float = 0.0, bend_deg: float = 0.0,
+                   length: float = 1.0, name: str = "validation") -> ToolSpec:
+    """A uniform tool of bending stiffness EI (N·m²) and mass per length (kg/m), optionally
+    pre-curved by bend_deg over its whole length."""
+    diameter_mm = 1.0
+    area = math.pi * (diameter_mm * 1e-3) ** 2 / 4
+    return ToolSpec(
+        name=name, outer_diameter_mm=diameter_mm, length_mm=length * 1e3, travel_mm=length * 1e3,
+        material=Material(youngs_modulus_GPa=1.0, poisson_ratio=0.3,
+                          density_g_cm3=mass_per_length / area / 1e3),
+        bending_stiffness_Nmm2=EI * 1e6,
+        tip_sections=[TipSection(length_mm=length * 1e3, bend_angle_deg=bend_deg)])
+
+
+# Horizontal base along world +x, bend reference (and gravity) along -z.
+BASE_R_WB = np.column_stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+
+
+def cantilever_tip_deflection(case: str, load: float, N: int, solver: str = "snopt") -> float:
+    L, EI = 1.0, 1.0
+    if case == "udl":
+        tool = synthetic_tool(EI, mass_per_length=load * EI / L**3 / GRAVITY)
+        statics = TelescopingStatics([tool], L / N, np.zeros(3), BASE_R_WB,
+                                     gravity_W=(0, 0, -GRAVITY), solver=solver)
+        tip_force = None
+    else:
+        statics = TelescopingStatics([synthetic_tool(EI)], L / N, np.zeros(3), BASE_R_WB,
+                                     gravity_W=(0, 0, 0), solver=solver)
+        tip_force = np.array([0.0, 0.0, -load * EI / L**2])
+    # Load in increments, each warm-started from the last: large deflections from a
+    # straight guess are where a local solver can stall.
+    result = None
+    for fraction in np.linspace(0.25, 1.0, 4):
+        if case == "udl":
+            statics.gravity_W = np.array([0, 0, -GRAVITY * fraction])
+            force = None
+        else:
+            force = tip_force * fraction
+        result = statics.solve([N], [0.0], warm_start=result, tip_force_W=force)
+        if not result.success:
+            raise DrakeCathError(f"validation solve failed ({case} {load}, N={N}): "
+                                 f"{result.status}")
+    return -result.p_tip_W[2] / L
+
+
+def arc_tip(kappa: float, length: float) -> np.ndarray:
+    """Tip of a planar arc starting at the origin along +z, bending toward +x (base frame)."""
+    if abs(kappa) < 1e-12:
+        return np.array([0.0, 0.0, length])
+    return np.array([(1 - math.cos(kappa * length)) / kappa, 0.0, math.sin(kappa * length) / kappa])
+
+
+def exact_cases(solver: str = "snopt") -> list[dict]:
+    cases = []
+    R = np.eye(3)
+    # An unloaded pre-bent tool: 90° over 50 mm.
+    L, N = 0.05, 40
+    tool = synthetic_tool(2e-3, bend_deg=90.0, length=L)
+    statics = TelescopingStatics([tool], L / N, np.zeros(3), R, gravity_W=(0, 0, 0),
+                                 solver=solver)
+    tip = statics.solve([N], [0.0]).p_tip_W
+    exact = arc_tip(math.pi / 2 / L, L)
+    cases.append(_exact_row("prebent_arc", N, tip, exact, L))
+    # Two aligned pre-curved tools, same length: one arc of the stiffness-weighted curvature.
+    EI1, EI2, k1, k2 = 2e-3, 5e-4, 60.0, -20.0
+    t1 = synthetic_tool(EI1, bend_deg=math.degrees(k1 * L), length=L, name="inner")
+    t2 = synthetic_tool(EI2, bend_deg=math.degrees(k2 * L), length=L, name="outer")
+    statics = TelescopingStatics([t1, t2], L / N, np.zeros(3), R, gravity_W=(0, 0, 0),
+                                 solver=solver)
+    tip = statics.solve([N, N], [0.0, 0.0]).p_tip_W
+    kappa = (EI1 * k1 + EI2 * k2) / (EI1 + EI2)
+    cases.append(_exact_row("overlap_arc", N, tip, arc_tip(kappa, L), L))
+    # Telescoped: the outer tool covers the first N2 segments; beyond it the inner tool alone.
+    N2 = 24
+    L2 = L * N2 / N
+    t2_short = synthetic_tool(EI2, bend_deg=math.degrees(k2 * L2), length=L2, name="outer")
+    statics = TelescopingStatics([t1, t2_short], L / N, np.zeros(3), R, gravity_W=(0, 0, 0),
+                                 solver=solver)
+    tip = statics.solve([N, N2], [0.0, 0.0]).p_tip_W
+    cases.append(_exact_row("telescoped_arcs", N, tip,
+                            _two_arcs_tip(kappa, L2, k1, L - L2), L))
+    return cases
+
+
+def _two_arcs_tip(k_a, L_a, k_b, L_b) -> np.ndarray:
+    p_a = arc_tip(k_a, L_a)
+    phi = k_a * L_a  # tangent turned toward +x about +y
+    R = np.array([[math.cos(phi), 0, math.sin(phi)], [0, 1, 0], [-math.sin(phi), 0, math.cos(phi)]])
+    return p_a + R @ arc_tip(k_b, L_b)
+
+
+def _exact_row(name, N, tip, exact, L) -> dict:
+    return {"name": name, "N": N, "tip_error_over_L": float(np.linalg.norm(tip - exact) / L),
+            "reference": "exact arc"}
+
+
+def run_validation(reference_path=None, solver: str = "snopt") -> dict:
+    reference = load_reference(reference_path)
+    cases, orders = [], []
+    for case, loads in CANTILEVER_LOADS.items():
+        for load in loads:
+            ref = reference[(case, float(load))]["tip_deflection_over_L"]
+            errors = []
+            for N in SEGMENT_COUNTS:
+                error = abs(cantilever_tip_deflection(case, load, N, solver) - ref)
+                errors.append(error)
+                symbol = "beta" if case == "udl" else "alpha"
+                cases.append({"name": f"{'self_weight' if case == 'udl' else 'end_load'}_"
+                                      f"{symbol}{load:g}", "N": N,
+                              "tip_error_over_L": error, "reference": REFERENCE_NAME})
+            slope = np.polyfit(np.log(SEGMENT_COUNTS), np.log(errors), 1)[0]
+            orders.append(-slope)
+    cases.extend(exact_cases(solver))
+    return {"cases": cases, "convergence_order": float(min(orders))}
+
+
+def register(subparsers):
+    p = subparsers.add_parser("validate", help="check the statics against exact results")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--reference", help=f"path to {REFERENCE_NAME}")
+    p.add_argument("--solver", choices=["snopt", "ipopt"], default="snopt")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    report = run_validation(args.reference, args.solver)
+    if args.json:
+        print(json.dumps(report, indent=1))
+        return 0
+    print(f"{'case':28s} {'N':>4s} {'tip error / L':>14s}  reference")
+    for row in report["cases"]:
+        print(f"{row['name']:28s} {row['N']:4d} {row['tip_error_over_L']:14.3e}  {row['reference']}")
+    print(f"observed convergence order (worst case): {report['convergence_order']:.3f}")
+    return 0
