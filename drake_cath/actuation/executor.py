@@ -130,15 +130,22 @@ class PlanRun:
 
     def _check_on_path(self, wpos, last_done: int):
         """A logged stop position must lie on the segment to the next step (a feed hold
-        decelerates along the path), or resuming would be a move outside the plan."""
+        decelerates along the path, each axis within a microstep of the straight line), or
+        resuming would be a move outside the plan."""
+        ins, rot = self.program.mechanism.insertion, self.program.mechanism.rotation
+        tolerance = (REPORT_PRECISION + ins.resolution_mm, REPORT_PRECISION + rot.resolution_deg)
         a = self.program.target(last_done)
         b = self.program.target(min(last_done + 1, self.program.num_steps))
-        d = [bi - ai for ai, bi in zip(a, b)]
-        length2 = sum(di * di for di in d)
-        s = 0.0 if length2 == 0 else max(0.0, min(1.0, sum(
-            (wi - ai) * di for wi, ai, di in zip(wpos, a, d)) / length2))
-        nearest = [ai + s * di for ai, di in zip(a, d)]
-        if not self._matches(wpos, nearest):
+        lo, hi = 0.0, 1.0  # the path parameters s at which each axis is within tolerance
+        for w, ai, bi, t in zip(wpos, a, b, tolerance):
+            d = bi - ai
+            if d == 0.0:
+                if abs(w - ai) > t:
+                    lo, hi = 1.0, 0.0
+                continue
+            s1, s2 = sorted(((w - ai - t) / d, (w - ai + t) / d))
+            lo, hi = max(lo, s1), min(hi, s2)
+        if lo > hi:
             raise PlanRefused(f"the logged position X={wpos[0]:.4f}, Y={wpos[1]:.2f} is not on "
                               f"the plan's path between steps {last_done} and {last_done + 1}; "
                               "re-zero at V(0) and rerun with --resume LOG --rezeroed.")

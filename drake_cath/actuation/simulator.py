@@ -102,7 +102,7 @@ class SimulatedGrblController:
         self._close_fds()
 
     def __enter__(self):
-        return self.start()
+        return self if self._thread is not None else self.start()
 
     def __exit__(self, *exc):
         self.close()
@@ -115,6 +115,11 @@ class SimulatedGrblController:
     def machine_position(self) -> tuple[float, float, float]:
         with self._lock:
             return tuple(round(s) / self._spu(i) for i, s in enumerate(self._steps))
+
+    def machine_steps(self) -> tuple[int, int, int]:
+        """The step counters GRBL keeps (MPos = steps / $10x)."""
+        with self._lock:
+            return tuple(round(s) for s in self._steps)
 
     def work_position(self) -> tuple[float, float, float]:
         with self._lock:
@@ -137,11 +142,14 @@ class SimulatedGrblController:
 
     # -- the serial side -------------------------------------------------------------------
     def _loop(self):
-        while self._running and self._master is not None:
+        while self._running:
+            fd = self._master
+            if fd is None:
+                break
             try:
-                ready, _, _ = select.select([self._master], [], [], 0.004)
-                data = os.read(self._master, 4096) if ready else b""
-            except OSError:
+                ready, _, _ = select.select([fd], [], [], 0.004)
+                data = os.read(fd, 4096) if ready else b""
+            except (OSError, ValueError):
                 data = b""
             with self._lock:
                 if self._master is None:
