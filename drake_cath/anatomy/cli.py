@@ -1,0 +1,230 @@
+"""`drake-cath anatomy inspect PATH.yaml [--json] [--png FILE]`: what the loader found and fixed.
+
+Reports units, triangle count, watertightness, winding (found and fixed), volume, bounding
+box, branches with radii and every landmark's exact signed distance to the wall (mm,
+positive inside). The PNG shows coronal and sagittal projections of the vessels near the
+landmarks, with centerlines and labelled landmarks.
+"""
+
+import contextlib
+import json
+import os
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from drake_cath.anatomy.anatomy import Anatomy, load_anatomy
+from drake_cath.errors import DrakeCathError
+
+MM = 1e-3
+
+
+def register(subparsers):
+    p = subparsers.add_parser("anatomy", help="inspect and check an anatomy YAML and its mesh")
+    sub = p.add_subparsers(dest="anatomy_command", required=True)
+    q = sub.add_parser("inspect", help="mesh checks, repairs, branches and landmark distances")
+    q.add_argument("yaml", help="anatomy YAML (models/anatomy/*.yaml)")
+    q.add_argument("--json", action="store_true", help="print one JSON object")
+    q.add_argument("--png", metavar="FILE", help="write coronal and sagittal views here")
+    q.set_defaults(func=run)
+
+
+@contextlib.contextmanager
+def _stdout_to_stderr():
+    """VMTK prints progress on the C-level stdout; keep stdout for the JSON."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def branch_report(anatomy: Anatomy) -> tuple[list[dict], str]:
+    """Branch radii from the centerline module when it is installed, else from the YAML
+    branch points (their inscribed radius measured on the mesh)."""
+    try:
+        from drake_cath.anatomy.centerlines import branch_radii
+    except ImportError:
+        branch_radii = None
+    if branch_radii is not None:
+        try:
+            with _stdout_to_stderr():
+                rows = branch_radii(anatomy)
+            return [{k: (float(v) if k == "radius_mm" else v) for k, v in row.items()}
+                    for row in rows], "drake_cath.anatomy.centerlines"
+        except DrakeCathError as e:
+            source = f"unavailable ({e})"
+    else:
+        source = "unavailable"
+    rows = []
+    for b in anatomy.spec.branches:
+        row = {"name": b.name, "radius_mm": b.radius_mm}
+        if b.point:
+            inscribed = anatomy._exact_A(np.array([b.point], float) * MM)[0] / MM
+            row["point_mm"] = [float(x) for x in b.point]
+            row["inscribed_radius_mm"] = round(float(inscribed), 3)
+            if row["radius_mm"] is None:
+                row["radius_mm"] = row["inscribed_radius_mm"]
+        rows.append(row)
+    return rows, source
+
+
+def inspect_report(anatomy: Anatomy) -> dict:
+    r = anatomy.report
+    branches, centerlines = branch_report(anatomy)
+    points = anatomy.landmarks_A()
+    distances = anatomy.landmark_distances_m()
+    return {
+        "name": anatomy.spec.name,
+        "mesh": r.path,
+        "sha256": anatomy.sha256,
+        "units": r.units,
+        "triangles": r.triangles,
+        "watertight": r.watertight,
+        "winding": r.winding,
+        "volume_mm3": round(r.volume_mm3, 3),
+        "bbox_mm": [[round(x, 3) for x in row] for row in r.bbox_mm],
+        "repairs": r.repairs,
+        "warnings": r.warnings,
+        "centerlines": centerlines,
+        "branches": branches,
+        "landmarks": {name: {"point_mm": [round(float(x), 3) for x in points[name] / MM],
+                             "signed_distance_mm": round(distances[name] / MM, 3)}
+                      for name in points},
+    }
+
+
+def _view_axes(anatomy: Anatomy) -> np.ndarray:
+    """Rows: left-right, anterior-posterior, superior, estimated from the landmarks: superior
+    is the insertion direction (up the descending aorta), left-right the main spread of the
+    branch and target points across it."""
+    up = np.asarray(anatomy.spec.start.direction, float)
+    up /= np.linalg.norm(up)
+    pts = np.array([p for n, p in anatomy.landmarks_A().items() if n != "start"])
+    flat = pts - pts.mean(axis=0)
+    flat -= np.outer(flat @ up, up)
+    if len(pts) >= 2 and np.linalg.norm(flat) > 1e-9:
+        lr = np.linalg.svd(flat, full_matrices=False)[2][0]
+    else:
+        lr = np.eye(3)[int(np.argmin(np.abs(up)))]
+    lr -= (lr @ up) * up
+    lr /= np.linalg.norm(lr)
+    # Point it to the patient's left: the LSA arises left of the BCA, the descending aorta
+    # lies left of the arch's branches.
+    named = {b.name: np.asarray(b.point, float) for b in anatomy.spec.branches if b.point}
+    if "LSA" in named and "BCA" in named:
+        leftward = named["LSA"] - named["BCA"]
+    else:
+        leftward = np.asarray(anatomy.spec.start.point, float) - pts.mean(axis=0)
+    if leftward @ lr < 0:
+        lr = -lr
+    return np.array([lr, np.cross(up, lr), up])  # (left, posterior, superior)
+
+
+def _centerline_curves(anatomy: Anatomy) -> dict[str, np.ndarray]:
+    try:
+        from drake_cath.anatomy.centerlines import centerline_polylines
+    except ImportError:
+        return {}
+    try:
+        with _stdout_to_stderr():
+            return centerline_polylines(anatomy)
+    except DrakeCathError:
+        return {}
+
+
+def _grouped(points: dict[str, np.ndarray]) -> dict[tuple, np.ndarray]:
+    """Landmarks at the same place (a branch point that is also the target) share a label."""
+    groups: dict[tuple, np.ndarray] = {}
+    for name, p in points.items():
+        for names, q in list(groups.items()):
+            if np.linalg.norm(p - q) < 0.5:
+                groups[names + (name,)] = groups.pop(names)
+                break
+        else:
+            groups[(name,)] = p
+    return groups
+
+
+def write_png(anatomy: Anatomy, report: dict, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import PolyCollection
+
+    axes_A = _view_axes(anatomy)
+    points = {n: np.array(v["point_mm"]) for n, v in report["landmarks"].items()}
+    lo = np.min(list(points.values()), axis=0) - 35.0
+    hi = np.max(list(points.values()), axis=0) + 35.0
+    mesh = anatomy.mesh_A
+    tri = mesh.vertices[mesh.faces] / MM
+    centre = tri.mean(axis=1)
+    keep = np.all((centre > lo) & (centre < hi), axis=1)
+    curves = _centerline_curves(anatomy)
+    fig, views = plt.subplots(1, 2, figsize=(12, 7))
+    for ax, (title, (h, v)) in zip(views, [("coronal", (0, 2)), ("sagittal", (1, 2))]):
+        proj = tri[keep] @ axes_A[[h, v]].T
+        ax.add_collection(PolyCollection(proj, facecolor=(0.85, 0.3, 0.3, 0.04),
+                                         edgecolor=(0.6, 0.2, 0.2, 0.05), linewidth=0.3))
+        for name, curve in curves.items():
+            inside = np.all((curve > lo) & (curve < hi), axis=1)
+            if inside.sum() > 1:
+                c = curve[inside] @ axes_A[[h, v]].T
+                ax.plot(c[:, 0], c[:, 1], "-", color="0.25", linewidth=0.8)
+        for names, p in _grouped(points).items():
+            q = p @ axes_A[[h, v]].T
+            first = names[0]
+            colour = {"start": "tab:green", "target": "tab:blue"}.get(
+                first, "tab:orange" if first.startswith("avoid") else "0.1")
+            ax.plot(*q, "o", color=colour, markersize=5)
+            distance = report["landmarks"][first]["signed_distance_mm"]
+            ax.annotate(f"{' = '.join(names)} ({distance:.1f})", q, fontsize=7,
+                        xytext=(4, 4), textcoords="offset points")
+        d = np.asarray(anatomy.spec.start.direction, float) @ axes_A[[h, v]].T
+        s = points["start"] @ axes_A[[h, v]].T
+        ax.annotate("", s + 20 * d, s, arrowprops=dict(arrowstyle="->", color="tab:green"))
+        ax.autoscale_view()
+        ax.set_aspect("equal")
+        ax.set_title(f"{report['name']}: {title} (labels: signed distance, mm)")
+        ax.set_xlabel({0: "patient right → left (mm)", 1: "anterior → posterior (mm)"}[h])
+        ax.set_ylabel("superior (mm, along the start direction)")
+    fig.text(0.01, 0.01, f"centerlines: {report['centerlines'] if curves else 'unavailable'}; "
+                         f"winding: {report['winding']}; {report['triangles']} triangles; "
+                         f"view axes estimated from the landmarks", fontsize=8)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def run(args) -> int:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        anatomy = load_anatomy(args.yaml)
+    for w in caught:
+        print(f"drake-cath anatomy: warning: {w.message}", file=sys.stderr)
+    report = inspect_report(anatomy)
+    if args.png:
+        write_png(anatomy, report, args.png)
+    if args.json:
+        print(json.dumps(report, indent=1))
+        return 0
+    print(f"{report['name']}: {report['mesh']}")
+    for key in ("units", "triangles", "watertight", "winding", "volume_mm3", "bbox_mm"):
+        print(f"  {key:12s} {report[key]}")
+    for text in report["repairs"]:
+        print(f"  repaired     {text}")
+    print(f"  centerlines  {report['centerlines']}")
+    for b in report["branches"]:
+        print(f"  branch       {b['name']:18s} radius {b['radius_mm']} mm")
+    for name, v in report["landmarks"].items():
+        print(f"  landmark     {name:24s} {v['signed_distance_mm']:8.3f} mm inside")
+    if args.png:
+        print(f"  wrote        {args.png}")
+    return 0
