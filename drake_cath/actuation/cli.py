@@ -156,10 +156,10 @@ def _execute(program, client, log, resume, args, confirm, log_path) -> int:
             status = plan_run.run(first)
         except ExecutionInterrupted as e:
             progress.stop()
-            print(f"drake-cath execute: {e} {hint}", file=sys.stderr)
+            print(f"drake-cath execute: {e} {_resume_hint(hint, log_path)}", file=sys.stderr)
             return EXIT_INTERRUPTED
         except ActuationError as e:
-            e.args = (f"{e} {hint}",)
+            e.args = (f"{e} {_resume_hint(hint, log_path)}",)
             raise
     wpos = client.work_position(status)
     x, y = program.target(program.num_steps)
@@ -167,6 +167,12 @@ def _execute(program, client, log, resume, args, confirm, log_path) -> int:
           f"final X={wpos[0]:.4f} mm (plan {x:.4f}), Y={wpos[1]:.3f} deg (plan {y:.3f}); "
           f"tool insertion {program.start_insertion_mm + wpos[0]:.3f} mm; log {log_path}")
     return 0
+
+
+def _resume_hint(hint: str, log_path) -> str:
+    state = resume_state(read_log(log_path))
+    return f"{hint}{'' if state.position_known else ' --rezeroed'}" + (
+        "" if state.position_known else " (after putting the robot back at V(0))")
 
 
 def _settings(client, mechanism, apply: bool, confirm) -> int:

@@ -192,7 +192,7 @@ class PlanRun:
             self.log.write("stop", durable=True, reason=f"port lost: {e}", position_known=False,
                            wpos=None, message=str(e))
             raise GrblPortLost(
-                f"{e} during plan step {self.log.step}: the controller may have finished, "
+                f"{str(e).rstrip('.')} during plan step {self.log.step}: the controller may have finished, "
                 "stopped or lost power in that move; look at the robot and power it down if it "
                 f"still moves. Last acknowledged step {self.last_done_step}; the position is "
                 "unknown: put the robot back at V(0) and rerun with --resume LOG --rezeroed "

@@ -1,0 +1,82 @@
+"""The StepperDriver LeafSystem in a Drake diagram, driven like the PlanSource drives it, on the
+simulated controller (hardware=False)."""
+
+import math
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
+
+from drake_cath.actuation.grbl_codes import PlanRefused
+from drake_cath.actuation.mechanism import load_mechanism
+from drake_cath.actuation.stepper_driver import StepperDriver, plan_configurations_m_rad
+from drake_cath.actuation.synthetic_plan import synthetic_guidewire_plan
+
+
+@pytest.fixture(scope="module")
+def mechanism():
+    return load_mechanism("hardware/paper_actuator.yaml")
+
+
+def zero_order_hold(values: np.ndarray, dt: float) -> TrajectorySource:
+    times = dt * np.arange(len(values) + 1)
+    samples = np.vstack([values, values[-1:]]).T
+    return TrajectorySource(PiecewisePolynomial.ZeroOrderHold(times, samples))
+
+
+def test_driver_executes_every_plan_step(mechanism, tmp_path):
+    plan = synthetic_guidewire_plan()
+    q = plan_configurations_m_rad(plan)
+    assert q.shape == (12, 4)
+    assert q[5, 0] == pytest.approx(17 * 1.25e-3) and q[5, 1] == pytest.approx(math.pi / 3)
+    builder = DiagramBuilder()
+    configuration = builder.AddSystem(zero_order_hold(q, 1.0))
+    step = builder.AddSystem(zero_order_hold(np.arange(len(q), dtype=float)[:, None], 1.0))
+    driver = builder.AddSystem(StepperDriver(plan, mechanism, simulator_time_scale=0.02,
+                                             period_s=0.5, log_path=tmp_path / "run.jsonl"))
+    builder.Connect(configuration.get_output_port(), driver.GetInputPort("configuration_m_rad"))
+    builder.Connect(step.get_output_port(), driver.GetInputPort("plan_step"))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    try:
+        simulator.AdvanceTo(len(q) - 0.25)
+        context = driver.GetMyContextFromRoot(simulator.get_context())
+        assert driver.GetOutputPort("step_done").Eval(context)[0] == len(q) - 1
+        measured = driver.GetOutputPort("measured_configuration_m_rad").Eval(context)
+        # The guidewire's insertion exactly; its rotation to the 0.75° microstep (20° -> 20.25°).
+        assert measured[0] == pytest.approx(q[-1, 0], abs=1e-12)
+        assert abs(measured[1] - q[-1, 1]) <= math.radians(0.375)
+        last = driver._program.moves[-1]
+        assert driver.simulator.machine_steps()[:2] == (last.x_steps, last.y_steps)
+    finally:
+        driver.close()
+
+
+def test_driver_refuses_a_configuration_that_is_not_the_plan(mechanism):
+    plan = synthetic_guidewire_plan()
+    q = plan_configurations_m_rad(plan)
+    wrong = q[1].copy()
+    wrong[0] += 0.5e-3  # half a millimetre beyond plan step 1
+    builder = DiagramBuilder()
+    configuration = builder.AddSystem(ConstantVectorSource(wrong))
+    step = builder.AddSystem(ConstantVectorSource([1.0]))
+    driver = builder.AddSystem(StepperDriver(plan, mechanism, simulator_time_scale=0.02))
+    builder.Connect(configuration.get_output_port(), driver.GetInputPort("configuration_m_rad"))
+    builder.Connect(step.get_output_port(), driver.GetInputPort("plan_step"))
+    simulator = Simulator(builder.Build())
+    try:
+        with pytest.raises(PlanRefused, match="only executes plan steps"):
+            simulator.AdvanceTo(0.2)
+        assert driver.simulator is None  # refused before connecting: nothing was sent
+    finally:
+        driver.close()
+
+
+def test_driver_refuses_a_plan_that_moves_the_catheter(mechanism):
+    plan = synthetic_guidewire_plan()
+    plan.steps[2].rotation_deg[1] = 45.0
+    with pytest.raises(PlanRefused, match="drives only tool 1"):
+        StepperDriver(plan, mechanism)
