@@ -378,7 +378,7 @@ class SimulatedGrblController:
                      "G90" if self._absolute else "G91", "G93" if self._inverse_time else "G94"]
             self._write_line(f"[GC:{' '.join(modes)} M5 M9 T0 F{self._feed:.0f} S0]")
         elif line == "$I":
-            self._write_line("[VER:1.1h.20190830:drake_cath SimulatedGrblController]")
+            self._write_line("[VER:1.1h.20190825:drake_cath SimulatedGrblController]")
             self._write_line("[OPT:V,15,128]")
         elif line == "$N":
             self._write_line("$N0=")
