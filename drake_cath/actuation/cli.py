@@ -1,6 +1,5 @@
 """`drake-cath execute`: run a plan on the GRBL robot (or on the simulated controller)."""
 
-import argparse
 import datetime
 import sys
 import time

@@ -16,7 +16,7 @@ from typing import Callable
 
 from drake_cath.actuation.gcode import POSTAMBLE, PREAMBLE, SYNC, Program
 from drake_cath.actuation.grbl_client import GrblClient, GrblStatus
-from drake_cath.actuation.grbl_codes import (ExecutionInterrupted, GrblAlarm, GrblError,
+from drake_cath.actuation.grbl_codes import (ExecutionInterrupted, GrblAlarm,
                                              GrblPortLost, GrblTimeout, PlanRefused)
 from drake_cath.actuation.mechanism import format_setting, settings_mismatches
 from drake_cath.actuation.run_log import ResumeState, RunLog
