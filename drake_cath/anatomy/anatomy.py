@@ -189,12 +189,19 @@ class Anatomy:
         box_hi = np.minimum(self.start_A + reach, hi + margin)
         return box_lo, box_hi, reach
 
+    def build_field(self, rebuild: bool = False) -> sdf.SmoothSignedDistance:
+        box_lo, box_hi, reach = self.field_region_A()
+        field = sdf.cached_field(self._exact_A, mesh_io.mesh_digest(self.mesh_A), box_lo,
+                                 box_hi, self.field_spacing_m(), BAND_M, seed=self.start_A,
+                                 reach=reach, use_cache=self._use_cache, rebuild=rebuild)
+        self.__dict__["field"] = field
+        self.__dict__.pop("lumen", None)
+        return field
+
     @functools.cached_property
     def field(self) -> sdf.SmoothSignedDistance:
-        box_lo, box_hi, reach = self.field_region_A()
-        return sdf.cached_field(self._exact_A, mesh_io.mesh_digest(self.mesh_A), box_lo,
-                                box_hi, self.field_spacing_m(), BAND_M, seed=self.start_A,
-                                reach=reach, use_cache=self._use_cache)
+        """The smooth field in frame A (from the disk cache when it is there)."""
+        return self.build_field()
 
     @functools.cached_property
     def lumen(self) -> SmoothLumen:

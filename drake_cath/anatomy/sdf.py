@@ -291,11 +291,13 @@ def cache_key(mesh_sha256: str, frame: str, box_lo, box_hi, spacing, band, brick
 
 
 def cached_field(exact_distance, mesh_sha256, box_lo, box_hi, spacing, band, brick=8,
-                 seed=None, reach=np.inf, frame="A", use_cache=True) -> SmoothSignedDistance:
-    """Loads the field from the disk cache, or builds and stores it."""
+                 seed=None, reach=np.inf, frame="A", use_cache=True,
+                 rebuild=False) -> SmoothSignedDistance:
+    """Loads the field from the disk cache, or builds and stores it (`rebuild` forces a
+    build and refreshes the cache)."""
     key = cache_key(mesh_sha256, frame, box_lo, box_hi, spacing, band, brick, seed, reach)
     path = cache_dir() / f"{key}.npz"
-    if use_cache and path.is_file():
+    if use_cache and not rebuild and path.is_file():
         try:
             return SmoothSignedDistance.load(path)
         except (OSError, ValueError, KeyError, EOFError):
