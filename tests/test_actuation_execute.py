@@ -175,9 +175,11 @@ def test_ctrl_c_feed_holds_then_resets(mechanism, plan_path, tmp_path, capsys):
             time.sleep(0.05)
         time.sleep(0.2)  # into the move of step 4
         proc.send_signal(signal.SIGINT)
+        time.sleep(0.03)
+        proc.send_signal(signal.SIGINT)  # an impatient second press must not cut the stop short
         _, err = proc.communicate(timeout=60)
         assert proc.returncode == 130, err
-        assert "Ctrl-C: feed hold, then soft reset. The robot is stopped." in err
+        assert "Ctrl-C: feed hold, then soft reset during plan step 4. The robot is stopped." in err
         assert "Last acknowledged step 3 of 11" in err and "--resume" in err
         rt = [r["text"] for r in records(log) if r["kind"] == "rt" and r["text"] != "?"]
         assert rt[-2:] == ["!", "0x18"]
@@ -217,3 +219,31 @@ def test_settings_mismatch_is_reported_and_applied(mechanism, plan_path, tmp_pat
         assert main(args + ["--apply-settings", "--yes"]) == 0
         assert sim.settings[101] == 1.3333333 and sim.settings[100] == 3200
         assert main(args + ["--check-settings"]) == 0
+
+
+def test_resume_on_a_board_that_reset_restores_the_logged_position(mechanism, plan_path,
+                                                                   tmp_path, capsys):
+    log = tmp_path / "run.jsonl"
+    with configured_simulator(mechanism, error_on_motion_line=7) as sim:
+        assert execute(plan_path, sim.port, log) == 2
+    (x, y), program = final_target(mechanism, plan_path)
+    logged = program.moves[5]  # step 6 was the last one finished
+    # Opening the port of an Uno resets it: its step counters restart at 0 where it stands.
+    with configured_simulator(mechanism) as sim:
+        assert execute(plan_path, sim.port, log, "--resume", str(log)) == 0
+        out = capsys.readouterr().out
+        assert "the log's last position is X=11.2500 mm, Y=45.00 deg" in out
+        assert any(r["kind"] == "position_set" for r in records(log))
+        moved = sim.machine_steps()[:2]
+        last = program.moves[-1]
+        assert moved == (last.x_steps - logged.x_steps, last.y_steps - logged.y_steps)
+        assert_finished(sim, mechanism, plan_path, log)
+
+
+def test_no_terminal_and_no_yes_refuses_before_connecting(mechanism, plan_path, tmp_path,
+                                                          capsys):
+    with configured_simulator(mechanism) as sim:
+        assert main(["execute", str(plan_path), "--port", sim.port, "--log",
+                     str(tmp_path / "run.jsonl")]) == 2
+        assert "no terminal to confirm on" in capsys.readouterr().err
+        assert sim.lines_received == [] and not (tmp_path / "run.jsonl").exists()

@@ -155,29 +155,8 @@ class PlanRun:
         """Executes plan steps first_step..last_step; stops the robot safely on any fault."""
         last_step = self.program.num_steps if last_step is None else last_step
         try:
-            status = self.client.status()
-            for move in self.program.moves[first_step - 1:last_step]:
-                self.log.step = move.step
-                self.log.write("step_start", target=[move.x_mm, move.y_deg])
-                self._send_step(move)
-                status = self.client.status()
-                wpos = self.client.work_position(status)[:2]
-                if not self._matches(wpos, (move.x_mm, move.y_deg)):
-                    raise ActuationError(
-                        f"after step {move.step} the controller is at X={wpos[0]:.4f} mm, "
-                        f"Y={wpos[1]:.3f} deg instead of X={move.x_mm:.4f}, Y={move.y_deg:.3f}: "
-                        "check $100/$101 and the wiring.")
-                self.log.write("step_done", wpos=list(wpos), mpos=list(status.mpos[:2]),
-                               durable=True)
-                self.last_done_step = move.step
-                self.on_step(move, status)
-            self.log.step = None
-            if last_step == self.program.num_steps:
-                for line in POSTAMBLE:
-                    self.client.send(line)
-                self.log.write("complete", wpos=list(self.client.work_position(status)[:2]),
-                               durable=True)
-            return status
+            with _first_sigint_only():
+                return self._run_steps(first_step, last_step)
         except KeyboardInterrupt:
             with _sigint_deferred():
                 stop = self.safe_stop("interrupted by Ctrl-C")
@@ -192,15 +171,40 @@ class PlanRun:
             self.log.write("stop", durable=True, reason=f"port lost: {e}", position_known=False,
                            wpos=None, message=str(e))
             raise GrblPortLost(
-                f"{str(e).rstrip('.')} during plan step {self.log.step}: the controller may have finished, "
-                "stopped or lost power in that move; look at the robot and power it down if it "
-                f"still moves. Last acknowledged step {self.last_done_step}; the position is "
-                "unknown: put the robot back at V(0) and rerun with --resume LOG --rezeroed "
-                "on the reconnected port.") from None
+                f"{str(e).rstrip('.')} during plan step {self.log.step}: the controller may have "
+                "finished, stopped or lost power in that move; look at the robot and power it "
+                f"down if it still moves. Last acknowledged step {self.last_done_step}; the "
+                "position is unknown: put the robot back at V(0) and rerun with --resume LOG "
+                "--rezeroed on the reconnected port.") from None
         except ActuationError as e:  # error:N, a timeout, a position mismatch, a refusal
             stop = self.safe_stop(str(e))
             e.args = (f"{e} The robot is stopped. {self._where(stop)}",)
             raise
+
+    def _run_steps(self, first_step: int, last_step: int) -> GrblStatus:
+        status = self.client.status()
+        for move in self.program.moves[first_step - 1:last_step]:
+            self.log.step = move.step
+            self.log.write("step_start", target=[move.x_mm, move.y_deg])
+            self._send_step(move)
+            status = self.client.status()
+            wpos = self.client.work_position(status)[:2]
+            if not self._matches(wpos, (move.x_mm, move.y_deg)):
+                raise ActuationError(
+                    f"after step {move.step} the controller is at X={wpos[0]:.4f} mm, "
+                    f"Y={wpos[1]:.3f} deg instead of X={move.x_mm:.4f}, Y={move.y_deg:.3f}: "
+                    "check $100/$101 and the wiring.")
+            self.log.write("step_done", wpos=list(wpos), mpos=list(status.mpos[:2]),
+                           durable=True)
+            self.last_done_step = move.step
+            self.on_step(move, status)
+        self.log.step = None
+        if last_step == self.program.num_steps:
+            for line in POSTAMBLE:
+                self.client.send(line)
+            self.log.write("complete", wpos=list(self.client.work_position(status)[:2]),
+                           durable=True)
+        return status
 
     def _send_step(self, move):
         for line in move.lines:
@@ -281,7 +285,30 @@ class PlanRun:
         return text + where + "."
 
     def _stopped_message(self, stop: StopReport, what: str) -> str:
-        return f"{what}. The robot is stopped. {self._where(stop)}"
+        return f"{what} during plan step {self.log.step}. The robot is stopped. {self._where(stop)}"
+
+
+@contextlib.contextmanager
+def _first_sigint_only():
+    """The first Ctrl-C raises KeyboardInterrupt; later ones are deferred (see below), so a
+    second press cannot cut the safe stop short."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def first(signum, frame):
+        signal.signal(signal.SIGINT, _polite)
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, first)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _polite(signum, frame):
+    print("stopping the robot safely (feed hold, then reset); please wait", flush=True)
 
 
 @contextlib.contextmanager
@@ -290,8 +317,7 @@ def _sigint_deferred():
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.signal(signal.SIGINT, lambda *a: print(
-        "stopping the robot safely (feed hold, then reset); please wait", flush=True))
+    previous = signal.signal(signal.SIGINT, _polite)
     try:
         yield
     finally:

@@ -293,9 +293,12 @@ class SimulatedGrblController(GrblLineInterpreter):
         state = self._state
         if state == "Hold":
             state = f"Hold:{0 if self._hold_done else 1}"
-        mpos = ",".join(f"{round(s) / self._spu(i):.3f}" for i, s in enumerate(self._steps))
+        position = [round(s) / self._spu(i) for i, s in enumerate(self._steps)]
+        kind = "MPos" if int(self.settings[10]) & 1 else "WPos"  # $10 bit 0
+        if kind == "WPos":
+            position = [p - o for p, o in zip(position, self._offset())]
         feed = self._current.feed if self._current and self._state == "Run" else 0.0
-        fields = [state, f"MPos:{mpos}"]
+        fields = [state, f"{kind}:" + ",".join(f"{p:.3f}" for p in position)]
         if int(self.settings[10]) & 2:
             fields.append(f"Bf:{PLANNER_BLOCKS - len(self._queue)},128")
         fields.append(f"FS:{feed:.0f},0")

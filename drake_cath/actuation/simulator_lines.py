@@ -73,6 +73,8 @@ class GrblLineInterpreter:
         if line == "$":
             self._write_line("[HLP:$$ $# $G $I $N $x=val $Nx=line $J=line $SLP $C $X $H ~ ! ? ctrl-x]")
         elif line == "$$":
+            if self._state in ("Run", "Hold"):
+                return "error:8"  # GRBL blocks the long printout during a cycle
             for n, v in sorted(self.settings.items()):
                 self._write_line(f"${n}={int(v)}" if n in _INTEGER_SETTINGS else f"${n}={v:.3f}")
         elif line == "$#":
