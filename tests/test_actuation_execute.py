@@ -207,7 +207,8 @@ def test_plan_beyond_travel_is_refused_before_any_motion(mechanism, tmp_path, ca
 
 def test_settings_mismatch_is_reported_and_applied(mechanism, plan_path, tmp_path, capsys):
     with SimulatedGrblController(time_scale=FAST).start() as sim:  # stock GRBL 1.1h settings
-        args = ["execute", "--port", sim.port, "--banner-timeout", "0.2"]
+        args = ["execute", "--port", sim.port, "--banner-timeout", "0.2", "--log",
+                str(tmp_path / "settings.jsonl")]
         assert main(args + ["--check-settings"]) == 1
         out = capsys.readouterr().out
         assert "$100: controller 250.0, file 3200" in out

@@ -84,6 +84,8 @@ class Program:
         mech, ins, rot = self.mechanism, self.mechanism.insertion, self.mechanism.rotation
         final_x, final_y = self.target(self.num_steps)
         last = self.moves[-1] if self.moves else None
+        plan_x = last.plan_insertion_mm - self.start_insertion_mm if last else 0.0
+        plan_y = last.plan_rotation_deg - self.start_rotation_deg if last else 0.0
         lo, hi = self.stage_range_mm()
         out = [f"; drake_cath execute {title}".rstrip(),
                f"; mechanism {mech.name}: X = insertion of tool {self.tool_index + 1} "
@@ -94,11 +96,8 @@ class Program:
                "G10 L20 P1 X0 Y0)",
                f"; resolution X {ins.resolution_mm:.7f} mm, Y {rot.resolution_deg:.4f} deg; "
                f"stage travel used {lo:.3f}..{hi:.3f} of 0..{ins.stage_travel_mm:.0f} mm",
-               f"; totals: X {final_x:.4f} mm (plan "
-               f"{(last.plan_insertion_mm if last else self.start_insertion_mm) - self.start_insertion_mm:.4f}),"
-               f" Y {final_y:.3f} deg (plan "
-               f"{(last.plan_rotation_deg if last else self.start_rotation_deg) - self.start_rotation_deg:.3f});"
-               f" {self.num_steps} steps, about {self.duration_s():.0f} s"]
+               f"; totals: X {final_x:.4f} mm (plan {plan_x:.4f}), Y {final_y:.3f} deg (plan "
+               f"{plan_y:.3f}); {self.num_steps} steps, about {self.duration_s():.0f} s"]
         out += list(self.preamble)
         for m in self.moves:
             note = (f"step {m.step}: M={m.segments}, insertion {m.plan_insertion_mm:.3f} mm, "
