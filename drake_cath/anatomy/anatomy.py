@@ -27,7 +27,7 @@ MM = 1e-3
 # radius at the landmarks, and fine enough for the facet edges. The exact distance has a
 # kink (a jump |Δn| in its gradient) on the medial sheet of every facet edge, and a cubic
 # B-spline misses a kink by up to ~0.23 |Δn| h (measured on the stEVE tree; see sdf.py), so
-# h <= TARGET_ERROR / (0.23 |Δn|) at the 90th percentile of edges in reach. The bounds keep
+# h <= TARGET_ERROR / (0.23 |Δn|) at the 90th percentile (by length) of edges in reach. The bounds keep
 # the build within time and memory on coarse meshes, at the cost of accuracy near sharp edges.
 SPACING_PER_RADIUS = 1.0 / 8.0
 KINK_ERROR_PER_SPACING = 0.23
@@ -59,6 +59,12 @@ def default_reach_m() -> float:
     travel = [load_tool(p).travel_mm for p in
               sorted((Path(__file__).resolve().parents[2] / "models" / "tools").glob("*.yaml"))]
     return max(travel or [100.0]) * MM + REACH_MARGIN_M
+
+
+def _weighted_quantile(values, weights, q: float) -> float:
+    order = np.argsort(values)
+    cumulative = np.cumsum(weights[order])
+    return float(values[order][np.searchsorted(cumulative, q * cumulative[-1])])
 
 
 def _point(values, what: str, where: str) -> np.ndarray:
@@ -176,7 +182,10 @@ class Anatomy:
         mid = self.mesh_A.vertices[self.mesh_A.face_adjacency_edges].mean(axis=1)
         in_reach = np.all((mid >= box_lo) & (mid <= box_hi), axis=1)
         jumps = 2 * np.sin(0.5 * self.mesh_A.face_adjacency_angles[in_reach])
-        kink = np.quantile(jumps, 0.9) if len(jumps) else 0.0
+        # Weighted by edge length: a kink's error covers a band along its whole edge.
+        lengths = np.linalg.norm(np.diff(self.mesh_A.vertices[
+            self.mesh_A.face_adjacency_edges[in_reach]], axis=1)[:, 0], axis=1)
+        kink = _weighted_quantile(jumps, lengths, 0.9) if len(jumps) else 0.0
         spacing = min(min(radii) * SPACING_PER_RADIUS,
                       TARGET_ERROR_M / (KINK_ERROR_PER_SPACING * max(kink, 1e-9)))
         return float(np.clip(spacing, *SPACING_BOUNDS_M))
