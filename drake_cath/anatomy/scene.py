@@ -18,7 +18,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 def obj_text(vertices: np.ndarray, faces: np.ndarray) -> str:
     out = io.StringIO()
-    np.savetxt(out, vertices, fmt="v %.9g %.9g %.9g")
+    np.savetxt(out, vertices, fmt="v %.17g %.17g %.17g")
     np.savetxt(out, np.asarray(faces) + 1, fmt="f %d %d %d")
     return out.getvalue()
 
