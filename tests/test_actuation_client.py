@@ -66,8 +66,9 @@ def test_g4_p0_answers_once_motion_finished(client):
 
 def test_feed_hold_resume_and_reset_keep_position(client):
     c, sim = client
+    sim.time_scale = 0.2
     c.send("G94")
-    c.send("G1 X5 F60")  # 5 s of motion, 0.25 s at this time scale
+    c.send("G1 X5 F60")  # 5 s of motion, 1 s at this time scale
     time.sleep(0.05)
     c.feed_hold()
     deadline = time.monotonic() + 5
@@ -91,6 +92,7 @@ def test_feed_hold_resume_and_reset_keep_position(client):
 
 def test_reset_while_moving_raises_alarm_3_and_locks(client):
     c, sim = client
+    sim.time_scale = 0.2
     c.send("G94")
     c.send("G1 X5 F60")
     time.sleep(0.05)

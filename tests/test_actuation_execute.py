@@ -161,7 +161,7 @@ def test_port_vanishing_mid_plan(mechanism, plan_path, tmp_path, capsys):
 
 def test_ctrl_c_feed_holds_then_resets(mechanism, plan_path, tmp_path, capsys):
     log = tmp_path / "run.jsonl"
-    with configured_simulator(mechanism, time_scale=0.25) as sim:
+    with configured_simulator(mechanism, time_scale=0.4) as sim:
         proc = subprocess.Popen(
             [sys.executable, "-m", "drake_cath.cli", "execute", str(plan_path), "--port",
              sim.port, "--yes", "--log", str(log), "--banner-timeout", "0.2"],
