@@ -133,3 +133,11 @@ def test_no_banner_is_typed():
         with pytest.raises(GrblNoBanner, match="nothing was sent"):
             GrblClient(sim.port, banner_timeout_s=0.1).connect()
         assert sim.lines_received == []
+
+
+def test_any_pyserial_url_and_a_missing_port():
+    # loop:// echoes what is sent: a port that is open but never says the GRBL banner.
+    with pytest.raises(GrblNoBanner):
+        GrblClient("loop://", banner_timeout_s=0.05).connect()
+    with pytest.raises(ActuationError, match="cannot open /dev/ttyDOES_NOT_EXIST"):
+        GrblClient("/dev/ttyDOES_NOT_EXIST").connect()

@@ -14,6 +14,7 @@ from drake_cath.actuation.grbl_codes import PlanRefused
 from drake_cath.actuation.mechanism import load_mechanism
 from drake_cath.actuation.stepper_driver import StepperDriver, plan_configurations_m_rad
 from drake_cath.actuation.synthetic_plan import synthetic_guidewire_plan
+from drake_cath.errors import ActuationError
 
 
 @pytest.fixture(scope="module")
@@ -80,3 +81,18 @@ def test_driver_refuses_a_plan_that_moves_the_catheter(mechanism):
     plan.steps[2].rotation_deg[1] = 45.0
     with pytest.raises(PlanRefused, match="drives only tool 1"):
         StepperDriver(plan, mechanism)
+
+
+def test_hardware_driver_needs_the_operator_at_v0(mechanism):
+    plan = synthetic_guidewire_plan()
+    q = plan_configurations_m_rad(plan)
+    builder = DiagramBuilder()
+    configuration = builder.AddSystem(ConstantVectorSource(q[0]))
+    step = builder.AddSystem(ConstantVectorSource([0.0]))
+    driver = builder.AddSystem(StepperDriver(plan, mechanism, hardware=True,
+                                             port="/dev/ttyDOES_NOT_EXIST"))
+    builder.Connect(configuration.get_output_port(), driver.GetInputPort("configuration_m_rad"))
+    builder.Connect(step.get_output_port(), driver.GetInputPort("plan_step"))
+    simulator = Simulator(builder.Build())
+    with pytest.raises(ActuationError, match="operator_confirmed_at_v0=True; nothing was moved"):
+        simulator.AdvanceTo(0.1)
