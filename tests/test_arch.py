@@ -71,7 +71,7 @@ def test_landmarks_inside_and_where_the_task_needs_them(bundled):
     assert depth[0] > 10.0  # the start is on the descending aorta's axis
     assert depth[1] == pytest.approx(lcca_r, abs=0.1)  # the target is on the LCCA's axis
     for region, d in zip(spec.avoid, depth[2:]):
-        assert d == pytest.approx(region.radius_mm, abs=0.1), region.name
+        assert d == pytest.approx(region.radius_mm - arch.AVOID_MARGIN_MM, abs=0.1), region.name
     assert spec.target.tolerance_mm == 2.0 and spec.target.branch == "LCCA"
     # Target 15-25 mm into the LCCA past its ostium, measured along its centreline.
     lcca = g.branches["LCCA"]

@@ -53,6 +53,9 @@ R_PROXIMAL_ARCH_MM = 27.7 / 2
 R_DISTAL_ARCH_MM = 26.1 / 2
 R_ISTHMUS_MM = 24.7 / 2
 R_DIAPHRAGM_MM = 24.3 / 2
+# Avoid spheres sit on a branch's axis with radius = lumen radius + this, so they span the
+# branch's whole cross-section (the stEVE anatomy YAML uses the same rule).
+AVOID_MARGIN_MM = 1.0
 
 
 @dataclasses.dataclass
@@ -298,8 +301,10 @@ def anatomy_dict(g: ArchGeometry, mesh_file: str, sha256: str) -> dict:
                    bend_reference=r(lm["start"]["bend_reference"])),
         target=dict(point=r(lm["target"]["point"]), tolerance_mm=p.target_tolerance_mm,
                     branch="LCCA"),
-        avoid=[dict(name="LSA", center=r(lm["avoid_LSA"]["point"]), radius_mm=p.lsa.radius_mm),
-               dict(name="BCA", center=r(lm["avoid_BCA"]["point"]), radius_mm=p.bca.radius_mm)],
+        avoid=[dict(name="LSA", center=r(lm["avoid_LSA"]["point"]),
+                    radius_mm=p.lsa.radius_mm + AVOID_MARGIN_MM),
+               dict(name="BCA", center=r(lm["avoid_BCA"]["point"]),
+                    radius_mm=p.bca.radius_mm + AVOID_MARGIN_MM)],
         branches=branches,
         description=description,
     )

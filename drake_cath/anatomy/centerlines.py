@@ -242,16 +242,16 @@ def _spec_and_mesh(anatomy_or_spec):
 
 
 def _seeds_mm(spec: AnatomySpec):
-    """The start and one target per named branch (mm): the branch points, the task target,
-    and the avoid centres, skipping any within 5 mm of the start (same vessel)."""
+    """The start and one target per named vessel (mm). The task target and the avoid centres
+    lie deepest in their branches, so they come first; branch points (often the ostia) add
+    the vessels not named yet. Points within 5 mm of the start (same vessel) are skipped."""
     scale = MM_PER_UNIT[spec.units]
     source = np.asarray(spec.start.point, float) * scale
-    targets = {}
-    for branch in spec.branches:
-        targets.setdefault(branch.name, np.asarray(branch.point, float) * scale)
-    targets.setdefault(spec.target.branch or "target", np.asarray(spec.target.point) * scale)
+    targets = {spec.target.branch or "target": np.asarray(spec.target.point, float) * scale}
     for region in spec.avoid:
         targets.setdefault(region.name, np.asarray(region.center, float) * scale)
+    for branch in spec.branches:
+        targets.setdefault(branch.name, np.asarray(branch.point, float) * scale)
     targets = {n: p for n, p in targets.items() if np.linalg.norm(p - source) > 5.0}
     return source, targets
 

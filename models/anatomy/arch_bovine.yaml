@@ -15,10 +15,10 @@ target:
 avoid:
 - name: LSA
   center: [23.343, 15.159, 58.902]
-  radius_mm: 4.75
+  radius_mm: 5.75
 - name: BCA
   center: [-22.41, -14.643, 60.734]
-  radius_mm: 6.05
+  radius_mm: 7.05
 branches:
 - name: ascending_aorta
   point: [-26.812, -22.498, -25.015]

@@ -15,10 +15,10 @@ target:
 avoid:
 - name: LSA
   center: [16.672, 12.897, 51.871]
-  radius_mm: 4.75
+  radius_mm: 5.75
 - name: BCA
   center: [-18.624, -14.577, 51.49]
-  radius_mm: 6.05
+  radius_mm: 7.05
 branches:
 - name: ascending_aorta
   point: [-26.812, -22.498, -25.015]

@@ -15,10 +15,10 @@ target:
 avoid:
 - name: LSA
   center: [6.821, 4.632, 60.666]
-  radius_mm: 4.75
+  radius_mm: 5.75
 - name: BCA
   center: [-26.844, -21.474, 49.996]
-  radius_mm: 6.05
+  radius_mm: 7.05
 branches:
 - name: ascending_aorta
   point: [-26.812, -22.498, -25.002]

@@ -15,10 +15,10 @@ target:
 avoid:
 - name: LSA
   center: [-1.688, -2.508, 68.141]
-  radius_mm: 4.75
+  radius_mm: 5.75
 - name: BCA
   center: [-31.86, -25.683, 48.714]
-  radius_mm: 6.05
+  radius_mm: 7.05
 branches:
 - name: ascending_aorta
   point: [-26.812, -22.498, -25.012]
