@@ -96,3 +96,24 @@ def test_hardware_driver_needs_the_operator_at_v0(mechanism):
     simulator = Simulator(builder.Build())
     with pytest.raises(ActuationError, match="operator_confirmed_at_v0=True; nothing was moved"):
         simulator.AdvanceTo(0.1)
+
+
+def test_driver_behind_the_plan_source(mechanism, tmp_path):
+    plan_source = pytest.importorskip("drake_cath.systems.plan_source")
+    plan = synthetic_guidewire_plan()
+    step_s = 0.5
+    builder = DiagramBuilder()
+    source = builder.AddSystem(plan_source.PlanSource(plan_source.plan_schedule(plan), step_s))
+    driver = builder.AddSystem(StepperDriver(plan, mechanism, simulator_time_scale=0.02,
+                                             period_s=step_s / 2, log_path=tmp_path / "r.jsonl"))
+    for name in ("configuration_m_rad", "plan_step"):
+        builder.Connect(source.GetOutputPort(name), driver.GetInputPort(name))
+    simulator = Simulator(builder.Build())
+    try:
+        simulator.AdvanceTo(step_s * len(plan.steps))
+        context = driver.GetMyContextFromRoot(simulator.get_context())
+        assert driver.GetOutputPort("step_done").Eval(context)[0] == len(plan.steps) - 1
+        last = driver._program.moves[-1]
+        assert driver.simulator.machine_steps()[:2] == (last.x_steps, last.y_steps)
+    finally:
+        driver.close()
