@@ -102,7 +102,7 @@ def test_no_banner_then_resume(mechanism, plan_path, tmp_path, capsys):
         err = capsys.readouterr().err
         assert "no GRBL banner" in err and "nothing was sent to the robot" in err
         assert sim.lines_received == [] and sim.machine_position() == (0.0, 0.0, 0.0)
-        assert records(log)[-1]["kind"] == "stop"
+        assert records(log)[-1]["kind"] == "connect_failed"
         sim.faults.silent = False  # the operator fixes the cable / the baud rate
         assert execute(plan_path, sim.port, log, "--resume", str(log)) == 0
         assert_finished(sim, mechanism, plan_path, log)
@@ -135,6 +135,9 @@ def test_alarm_requires_rezero_then_resumes(mechanism, plan_path, tmp_path, caps
         assert "--rezeroed" in err and "Last acknowledged step 4" in err
         assert not sim.is_moving() and sim.state == "Alarm"
         assert records(log)[-1]["position_known"] is False
+        sim.faults.silent = True  # a failed reconnect must not make the position known again
+        assert execute(plan_path, sim.port, log, "--resume", str(log)) == 2
+        sim.faults.silent = False
         # Without re-zeroing the tool refuses to move.
         assert execute(plan_path, sim.port, log, "--resume", str(log)) == 2
         assert "position was lost" in capsys.readouterr().err

@@ -66,6 +66,9 @@ def run(args) -> int:
     if args.plan is None and not settings_only:
         raise DrakeCathError("give a plan.json to execute, or --check-settings / "
                              "--apply-settings with --port.")
+    if args.resume is not None and (args.plan is None or args.check_settings):
+        raise DrakeCathError("--resume LOG needs the plan.json of that run (and no "
+                             "--check-settings).")
     program = None
     if args.plan is not None and not args.check_settings:
         plan = read_plan(args.plan)
@@ -110,8 +113,8 @@ def run(args) -> int:
     try:
         try:
             client.connect()
-        except ActuationError as e:
-            log.write("stop", durable=True, reason=str(e), position_known=True, wpos=None)
+        except ActuationError as e:  # nothing was sent: says nothing about the position
+            log.write("connect_failed", durable=True, message=str(e))
             raise
         if args.check_settings or args.apply_settings:
             status = _settings(client, mechanism, args.apply_settings, confirm)

@@ -69,6 +69,10 @@ class PlanRun:
         """Sets or checks the work origin; returns the first plan step to execute."""
         p, mech = self.program, self.program.mechanism
         status = self.client.status()
+        if status.state not in ("Idle", "Alarm"):
+            raise PlanRefused(f"the controller is in state {status.state}, not Idle: something "
+                              "else may be driving it. Stop it (reset or power-cycle) first; "
+                              "nothing was sent.")
         v0 = (f"tool {p.tool_index + 1} '{p.tool_name}' inserted {p.start_insertion_mm:.3f} mm "
               f"and turned {p.start_rotation_deg:.2f} deg from its bend reference, carriage at "
               f"{mech.insertion.stage_position_at_start_mm:.1f} mm")

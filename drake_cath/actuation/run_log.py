@@ -6,7 +6,8 @@ Each record is one JSON object per line: `t` (Unix seconds), `iso` (UTC), `kind`
 `tx` / `rx` / `rt` (`text`: a line sent, a line received, a realtime byte), `event`
 (`text`), `session` (plan, plan_sha256, mechanism, port), `zero` (work origin set at V(0)),
 `position_set` (work position set from the log), `step_start` (`target`), `step_done`
-(`wpos`, `mpos`), `stop` (`reason`, `position_known`, `wpos`, `message`), `complete`.
+(`wpos`, `mpos`), `stop` (`reason`, `position_known`, `wpos`, `message`), `complete`,
+`connect_failed` (`message`; nothing was sent).
 Every record is flushed as written; step_done and stop are also fsync'ed, so a crash
 or a pulled cable leaves the log readable up to the last acknowledged step.
 """
