@@ -1,0 +1,61 @@
+"""The smooth signed distance on the project's default anatomy (the generated type I arch):
+within 0.05 mm of the exact mesh distance at random points within 3 mm of the wall, in
+the whole region the tools can reach, with a gradient that matches its finite differences.
+
+The field comes from the disk cache when `drake-cath bench sdf` or an earlier run built it;
+otherwise it is built here (~30 s on 2 cores)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from drake_cath.anatomy.anatomy import load_anatomy
+
+MM = 1e-3
+YAML = Path(__file__).resolve().parents[1] / "models" / "anatomy" / "arch_type1.yaml"
+
+
+@pytest.fixture(scope="module")
+def arch():
+    return load_anatomy(YAML)
+
+
+def test_default_arch_is_clean(arch):
+    assert arch.report.winding == "outward" and arch.report.watertight
+    assert arch.report.warnings == []
+    assert all(d > 2 * MM for d in arch.landmark_distances_m().values())
+
+
+def test_smooth_distance_matches_the_exact_one(arch):
+    rng = np.random.default_rng(7)
+    mesh = arch.mesh_W
+    p, face = trimesh.sample.sample_surface(mesh, 40000, seed=7)
+    p = p + mesh.face_normals[face] * rng.uniform(-3 * MM, 3 * MM, len(p))[:, None]
+    p = p[arch.lumen.covers(p)]
+    exact = arch.exact_signed_distance(p)
+    p, exact = p[np.abs(exact) <= 3 * MM], exact[np.abs(exact) <= 3 * MM]
+    # The region in reach holds the arch, its three branches and both aortic limbs.
+    assert len(p) > 20000
+    assert np.ptp(p[:, 2]) > 0.1
+    d, grad = arch.lumen.signed_distance(p)
+    assert np.max(np.abs(d - exact)) <= 0.05 * MM
+    step = 1e-7
+    q = p[:3000]
+    fd = np.stack([(arch.lumen.signed_distance(q + step * e)[0]
+                    - arch.lumen.signed_distance(q - step * e)[0]) / (2 * step)
+                   for e in np.eye(3)], axis=1)
+    assert np.max(np.abs(fd - grad[:3000])) <= 1e-6
+    # Near the wall the gradient is a unit normal (up to the spline's smoothing of kinks).
+    assert np.allclose(np.linalg.norm(grad, axis=1), 1.0, atol=0.05)
+
+
+def test_centreline_landmarks_are_rounded_from_below(arch):
+    """The start and the target sit on centrelines, where the exact distance peaks in a cone
+    (|Δn| = 2 across it): the spline rounds the peak off by up to ~0.23 |Δn| h, from below."""
+    p = np.array([arch.p_WB, arch.p_W_target])
+    d, _ = arch.lumen.signed_distance(p)
+    exact = arch.exact_signed_distance(p)
+    assert np.all(d <= exact + 0.01 * MM)
+    assert np.all(exact - d <= 0.23 * 2 * arch.field.h)
