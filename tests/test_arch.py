@@ -106,6 +106,15 @@ def test_generator_reproduces_the_committed_default_arch(tmp_path):
     assert regenerated.target.point == committed.target.point
 
 
+def test_generator_refuses_a_landmark_outside_the_lumen():
+    g = arch.build_geometry(arch.params_for_type("I"))
+    mesh = trimesh.load(MODELS / "arch_type1.obj")
+    arch.check_landmarks_inside(g, mesh)
+    g.landmarks["target"]["point"] = g.landmarks["target"]["point"] + [0.0, 0.0, 200.0]
+    with pytest.raises(DrakeCathError, match="landmark 'target'"):
+        arch.check_landmarks_inside(g, mesh)
+
+
 def test_unknown_type_is_refused():
     with pytest.raises(DrakeCathError, match="unknown arch type"):
         arch.params_for_type("IV")

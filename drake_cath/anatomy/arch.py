@@ -132,9 +132,6 @@ class ArchGeometry:
     bca_origin_height_mm: float  # apex of the outer curvature minus BCA ostium height
     landmarks: dict
 
-    def in_plane(self, s, t) -> np.ndarray:
-        return np.outer(s, self.u_A) + np.outer(t, [0.0, 0.0, 1.0])
-
 
 def aortic_centreline(p: ArchParams, u_A: np.ndarray):
     """Aortic root -> ascending -> arch (half ellipse) -> descending, sampled by arc length."""

@@ -176,14 +176,23 @@ def voxel_remesh(mesh_mm: trimesh.Trimesh, voxel_mm: float = DEFAULT_VOXEL_MM, b
     return remeshed
 
 
+def _require_vmtk():
+    try:
+        import vmtk.vmtkscripts  # noqa: F401  (also brings vtk)
+    except ImportError as e:
+        raise AnatomyError(f"VMTK is not importable ({e}); install it with "
+                           f"`pip install vmtk==1.5.2`, or give 3D Slicer centerlines in the "
+                           f"anatomy YAML.") from None
+
+
 def vmtk_centerlines(mesh_mm: trimesh.Trimesh, source_mm, targets_mm: dict,
                      step_mm: float = 0.5) -> list[Centerline]:
     """VMTK centrelines from the source to each named target (all mm, frame A); each line
     runs source -> target and carries the maximum inscribed sphere radius."""
+    _require_vmtk()
+    import vtk
     from vmtk import vmtkscripts
     from vtk.util.numpy_support import vtk_to_numpy
-
-    import vtk
 
     names = list(targets_mm)
     extractor = vmtkscripts.vmtkCenterlines()
@@ -282,6 +291,7 @@ def extract_centerlines(mesh_mm: trimesh.Trimesh, source_mm, targets_mm: dict,
             data = np.load(key, allow_pickle=False)
             return [Centerline(str(n), data[f"p{i}"], data[f"r{i}"])
                     for i, n in enumerate(data["names"])]
+    _require_vmtk()
     remeshed = voxel_remesh(mesh_mm, voxel_mm, box, keep_near=seeds)
     lines = vmtk_centerlines(remeshed, source_mm, targets_mm)
     if key is not None and digest:
