@@ -8,10 +8,13 @@ path as to `/dev/ttyACM0`. It speaks GRBL 1.1's line protocol: the banner, exact
 hold (Hold:1 while decelerating, Hold:0 when stopped), `~` resume, and 0x18 soft reset
 (ALARM:3 when reset while moving or decelerating, GRBL 1.1's rule). G-code subset: G0 G1
 G4 G10 L2/L20 G20 G21 G54 G90 G91 G93 G94 and F X Y Z P L N words; other commands answer
-error:20. Motion takes real time (trapezoidal per axis, planner buffer of 15 blocks), scaled
-by `time_scale` (wall seconds per simulated second: 0.1 runs ten times faster). `G4` answers
-only once motion has finished. Fault hooks (`SimulatorFaults`) reproduce what tests need:
-no banner, error:N on a motion line, an alarm mid-move, and the port vanishing mid-move.
+error:20 (simulator_lines.py interprets the lines). Motion takes real time: each move lasts
+as long as its per-axis trapezoid within $110-$112 and $120-$122 (interpolated linearly, a
+planner buffer of 15 blocks; a feed hold decelerates for v/a), scaled by `time_scale` (wall
+seconds per simulated second: 0.1 runs ten times faster). `G4` answers only once motion has
+finished. Step counters survive a soft reset, as on the board. Fault hooks
+(`SimulatorFaults`) reproduce what tests need: no banner, error:N on a motion line, an alarm
+mid-move, and the port vanishing mid-move.
 """
 
 import collections
@@ -284,7 +287,7 @@ class SimulatedGrblController(GrblLineInterpreter):
         self._lines = collections.deque()
         self._current, self._queue = None, collections.deque()
         self._elapsed, self._block_start = 0.0, list(self._steps)
-        self._sync_wait_s = None
+        self._sync_wait_s, self._sync_deadline = None, 0.0
         self._status_count = 0
         self._wco_changed = True
         self._closing_fault = False

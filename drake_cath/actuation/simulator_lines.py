@@ -24,7 +24,6 @@ class _Block:
     fault: str = ""  # "alarm" | "close": fires halfway through
 
 
-
 class GrblLineInterpreter:
     """Executes received lines; GRBL answers each with exactly one `ok` or `error:N`."""
 
@@ -36,7 +35,7 @@ class GrblLineInterpreter:
                 if self._sync_wait_s > 0:
                     self._sync_deadline = self._clock + self._sync_wait_s * self.time_scale
                     self._sync_wait_s = 0.0
-                if getattr(self, "_sync_deadline", 0.0) > time.monotonic():
+                if self._sync_deadline > time.monotonic():
                     return
                 self._sync_wait_s = None
                 self._lines.popleft()
