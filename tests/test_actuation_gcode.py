@@ -113,3 +113,12 @@ def test_limits_are_refused(mechanism):
     with pytest.raises(PlanRefused, match="is not M·l"):
         build_program(bad, mechanism)
     assert math.isclose(build_program(plan, mechanism).target(11)[0], 23.75)
+
+
+def test_shipped_synthetic_plan_is_the_builder_output():
+    from drake_cath.actuation.mechanism import REPO_HARDWARE_DIR
+    from drake_cath.planning.plan_file import read_plan
+    shipped = read_plan(REPO_HARDWARE_DIR / "synthetic_plan.json")
+    built = synthetic_guidewire_plan()
+    assert shipped.steps == built.steps and shipped.tools == built.tools
+    assert "SYNTHETIC" in shipped.provenance["note"]
