@@ -53,8 +53,9 @@ def register(subparsers):
                    help="rotation speed (default and limit in the mechanism YAML)")
     p.add_argument("--character-counting", action="store_true",
                    help="stream by character counting instead of send-response")
-    p.add_argument("--banner-timeout", type=float, default=2.5, metavar="S",
-                   help="wait this long for the GRBL banner before a soft reset")
+    p.add_argument("--banner-timeout", type=float, metavar="S",
+                   help="wait this long for the GRBL banner before a soft reset (default 2.5 s,"
+                        " an Uno's boot after the port opens; 0.3 s with --simulator)")
     p.add_argument("--simulator-time-scale", type=float, default=0.1, metavar="F",
                    help="simulator wall seconds per simulated second (0.1: ten times faster)")
     p.set_defaults(func=run)
@@ -108,8 +109,9 @@ def run(args) -> int:
               mechanism=mechanism.path, port=port, simulator=bool(simulator),
               stage_position_at_start_mm=mechanism.insertion.stage_position_at_start_mm,
               resume_of=str(args.resume) if args.resume else None, argv=sys.argv[1:])
+    banner_timeout = args.banner_timeout or (0.3 if simulator else 2.5)
     client = GrblClient(port, baud=args.baud, log=log.serial_callback,
-                        banner_timeout_s=args.banner_timeout)
+                        banner_timeout_s=banner_timeout)
     try:
         try:
             client.connect()
