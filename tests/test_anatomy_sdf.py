@@ -126,8 +126,10 @@ def test_disk_cache_reuses_the_field(tmp_path, cache):
     yaml = write_tube(tmp_path)
     first = load_anatomy(yaml).field
     assert not first.stats.from_cache and len(list(cache.glob("*.npz"))) == 1
+    assert load_anatomy(yaml).field is first  # kept in memory for this process
+    sdf._IN_MEMORY.clear()
     second = load_anatomy(yaml).field
-    assert second.stats.from_cache
+    assert second.stats.from_cache  # read back from disk
     p = np.random.default_rng(1).uniform(-6 * MM, 6 * MM, (500, 3))
     assert np.array_equal(first(p)[0], second(p)[0])
     # Another resolution is another entry.
@@ -153,7 +155,7 @@ def test_pose_and_perturbation(tmp_path, cache):
     assert np.allclose(moved.p_W_target, X_WAp @ np.array([0, 0, 0.02]))
     assert np.allclose(moved.avoid[0].center_W, X_WAp @ np.array([0.002, 0, 0]))
     # Same field (points are moved into frame A instead of rebuilding).
-    assert moved.field.stats.from_cache and moved.field.h == field.h
+    assert moved.field is field
     p_W = X_WAp @ OFF_AXIS_M
     d, grad = moved.lumen.signed_distance(p_W)
     assert d[0] == pytest.approx(APOTHEM_M - 1 * MM, abs=0.01 * MM)

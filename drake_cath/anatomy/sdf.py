@@ -297,18 +297,35 @@ def cached_field(exact_distance, mesh_sha256, box_lo, box_hi, spacing, band, bri
     build and refreshes the cache)."""
     key = cache_key(mesh_sha256, frame, box_lo, box_hi, spacing, band, brick, seed, reach)
     path = cache_dir() / f"{key}.npz"
-    if use_cache and not rebuild and path.is_file():
-        try:
-            return SmoothSignedDistance.load(path)
-        except (OSError, ValueError, KeyError, EOFError):
-            pass  # a truncated or stale file: rebuild it
+    if use_cache and not rebuild:
+        if (str(path), key) in _IN_MEMORY:
+            return _IN_MEMORY[(str(path), key)]
+        if path.is_file():
+            try:
+                return _remember((str(path), key), SmoothSignedDistance.load(path))
+            except (OSError, ValueError, KeyError, EOFError):
+                pass  # a truncated or stale file: rebuild it
     field = SmoothSignedDistance.build(exact_distance, box_lo, box_hi, spacing, band, brick,
                                        seed=seed, reach=reach)
     if use_cache:
+        _remember((str(path), key), field)
         try:
             field.save(path)
         except OSError:
             pass  # a read-only cache only costs time
+    return field
+
+
+# Perturbed copies of one anatomy (a robustness study) share the field in a process too.
+_IN_MEMORY: dict[tuple[str, str], SmoothSignedDistance] = {}
+_IN_MEMORY_SIZE = 2
+
+
+def _remember(key, field: SmoothSignedDistance) -> SmoothSignedDistance:
+    _IN_MEMORY.pop(key, None)
+    _IN_MEMORY[key] = field
+    while len(_IN_MEMORY) > _IN_MEMORY_SIZE:
+        _IN_MEMORY.pop(next(iter(_IN_MEMORY)))
     return field
 
 
