@@ -147,13 +147,17 @@ class TelescopingStatics:
 
     # ---- warm starts -------------------------------------------------------------------
 
-    def initial_guess(self, problem: ChainProblem, warm_start: Optional[StaticsResult]):
-        """The previous shape, truncated or extended: a newly inserted segment continues the
-        tip (copies the last segment's bending). Cold: the unconstrained rest shape."""
+    def initial_guess(self, problem: ChainProblem, warm_start):
+        """The previous shape (a StaticsResult or a γ array), truncated or extended: a newly
+        inserted segment continues the tip (copies the last segment's bending). Cold: the
+        unconstrained rest shape."""
         M = problem.num_segments
-        if warm_start is None or warm_start.gamma is None:
+        if warm_start is None:
             return problem.gamma_rest.copy()
-        previous = warm_start.gamma
+        previous = warm_start if isinstance(warm_start, np.ndarray) else warm_start.gamma
+        if previous is None:
+            return problem.gamma_rest.copy()
+        previous = np.asarray(previous, float).reshape(-1, 3)
         if len(previous) >= M:
             return previous[:M].copy()
         extension = np.repeat(previous[-1:], M - len(previous), axis=0)
@@ -195,22 +199,21 @@ class TelescopingStatics:
         options = SolverOptions()
         if self.solver_name == "snopt":
             sid = SnoptSolver.id()
-            options.SetOption(sid, "Major optimality tolerance", 1e-7)
+            options.SetOption(sid, "Major optimality tolerance", 1e-8)
             options.SetOption(sid, "Major feasibility tolerance", 1e-10)
             options.SetOption(sid, "Minor feasibility tolerance", 1e-10)
             options.SetOption(sid, "Major iterations limit", 3000)
             options.SetOption(sid, "Iterations limit", 100000)
         else:
             iid = IpoptSolver.id()
-            options.SetOption(iid, "tol", 1e-12)
-            options.SetOption(iid, "constr_viol_tol", 1e-10)
-            options.SetOption(iid, "acceptable_iter", 0)
+            options.SetOption(iid, "tol", 1e-9)
+            options.SetOption(iid, "mu_strategy", "adaptive")
             options.SetOption(iid, "max_iter", 3000)
             options.SetOption(iid, "print_level", 0)
         return options
 
     def solve(self, segments: Sequence[int], rotations_rad: Sequence[float],
-              warm_start: Optional[StaticsResult] = None, tip_force_W=None) -> StaticsResult:
+              warm_start=None, tip_force_W=None) -> StaticsResult:
         start = time.perf_counter()
         problem = self.problem(segments, rotations_rad, tip_force_W)
         prog, gamma = self.build_program(problem)

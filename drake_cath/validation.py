@@ -171,3 +171,27 @@ def run(args: argparse.Namespace) -> int:
         print(f"{row['name']:28s} {row['N']:4d} {row['tip_error_over_L']:14.3e}  {row['reference']}")
     print(f"observed convergence order (worst case): {report['convergence_order']:.3f}")
     return 0
+
+
+# The contact benchmark of the statics issue: the paper's guidewire pushed into a curved
+# tube (torus lumen, centreline radius 40 mm, lumen radius 12 mm), entering tangent to the
+# centreline with its pre-bend toward the inside of the curve.
+TORUS_BEND_RADIUS_M = 0.040
+TORUS_LUMEN_RADIUS_M = 0.012
+
+
+def torus_tube_case(solver: str = "snopt", tool_name: str = "radifocus_glidewire_035"):
+    """(statics, rotation_rad) for the torus contact case; the base sits on the centreline
+    at +x, inserting along +y, bend reference +x (outward), so rotation π bends inward."""
+    from drake_cath.lumen import TorusLumen
+    from drake_cath.tools import load_tool
+    lumen = TorusLumen(TORUS_BEND_RADIUS_M, TORUS_LUMEN_RADIUS_M)
+    R_WB = np.column_stack([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+    statics = TelescopingStatics([load_tool(tool_name)], 1.25e-3, [TORUS_BEND_RADIUS_M, 0, 0],
+                                 R_WB, lumen, solver=solver)
+    return statics, math.pi
+
+
+def torus_centreline_guess(num_segments: int, segment_length_m: float = 1.25e-3) -> np.ndarray:
+    """γ that follows the torus centreline from the base: a start for long insertions."""
+    return np.tile([0.0, -segment_length_m / TORUS_BEND_RADIUS_M, 0.0], (num_segments, 1))
