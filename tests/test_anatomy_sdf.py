@@ -180,3 +180,22 @@ def test_build_keeps_only_bricks_in_reach(tmp_path, cache):
     beyond = np.array([[0, 0, 0.02], [0.004, 0, 0.025]])
     assert near.covers(reach_p).all() and not near.covers(beyond).any()
     assert np.allclose(near(reach_p)[0], full(reach_p)[0], atol=1e-15)
+
+
+def test_exact_distance_sign_near_edges_and_vertices(tmp_path, cache):
+    """The pseudonormal sign agrees with libigl's winding-number sign everywhere, including
+    next to edges and vertices (where a face normal alone gets it wrong)."""
+    import igl
+    anatomy = load_anatomy(write_tube(tmp_path))
+    mesh = anatomy.mesh_A
+    rng = np.random.default_rng(3)
+    ends = mesh.vertices[mesh.edges_unique]
+    t = rng.uniform(0, 1, (len(ends), 1))
+    p = np.vstack([mesh.vertices[rng.integers(0, len(mesh.vertices), 3000)],
+                   ends[:, 0] * (1 - t) + ends[:, 1] * t])
+    p = p + rng.normal(0, 0.3 * MM, p.shape)
+    reference = -igl.signed_distance(p, mesh.vertices, mesh.faces,
+                                     igl.SIGNED_DISTANCE_TYPE_WINDING_NUMBER)[0]
+    d = anatomy.exact_signed_distance(p)
+    assert np.array_equal(np.sign(d), np.sign(reference))
+    assert np.max(np.abs(d - reference)) < 1e-15
