@@ -1,0 +1,134 @@
+"""`drake-cath plan --scenario S --out DIR`: plan the tools' insertions and rotations to the
+target, and write DIR/plan.json, DIR/tree.json (the explored tree), DIR/replay.html (Meshcat)
+and DIR/plan.png (the paper's Fig. 4 views). Exit 0 only when the goal was reached."""
+
+import argparse
+import importlib
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from drake_cath.planning import run as planning_run
+from drake_cath.scenario import PLANNER_MODES, SOLVERS, load_scenario
+
+MM = 1e-3
+EXIT_NOT_REACHED = 1
+
+
+def register(subparsers):
+    p = subparsers.add_parser("plan", help="plan a contact-aware path to the target",
+                              description=__doc__)
+    p.add_argument("--scenario", required=True, help="scenario YAML (models/scenarios/*.yaml)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--mode", choices=PLANNER_MODES, help="planner (default: the scenario's)")
+    p.add_argument("--seed", type=int, help="random seed (default: the scenario's)")
+    p.add_argument("--solver", choices=SOLVERS, help="statics solver (default: the scenario's)")
+    p.add_argument("--max-explored", type=int, help="budget of explored configurations")
+    p.add_argument("--time-budget", type=float, metavar="S", help="planning time budget (s)")
+    p.add_argument("--no-viz", action="store_true", help="write plan.json and tree.json only")
+    p.set_defaults(func=run)
+
+
+def _viz(name: str):
+    try:
+        return importlib.import_module(f"drake_cath.viz.{name}")
+    except ModuleNotFoundError as e:
+        if e.name in (f"drake_cath.viz.{name}", "drake_cath.viz"):
+            return None
+        raise
+
+
+def _progress():
+    from rich.console import Console
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                               TimeElapsedColumn)
+    return Progress(TextColumn("[bold]planning"), BarColumn(), MofNCompleteColumn(),
+                    TextColumn("explored  best tip distance {task.fields[best]}"),
+                    TimeElapsedColumn(), console=Console(stderr=True), transient=False)
+
+
+def run(args: argparse.Namespace) -> int:
+    scenario = planning_run.with_overrides(
+        load_scenario(args.scenario), mode=args.mode, seed=args.seed, solver=args.solver,
+        max_explored=args.max_explored, time_budget_s=args.time_budget)
+    out = Path(args.out)
+    # Loading and checking happen before the progress bar: a bad target is refused here.
+    anatomy, *_ = planning_run.prepare(scenario)
+    with _progress() as progress:
+        bar = progress.add_task("plan", total=scenario.planner.max_explored, best="-")
+
+        def report(explored, total, best_m):
+            progress.update(bar, completed=explored,
+                            best=f"{best_m / MM:.2f} mm" if math.isfinite(best_m) else "-")
+
+        outcome = planning_run.plan_scenario(scenario, anatomy, progress=report)
+    out.mkdir(parents=True, exist_ok=True)
+    written = [outcome.plan.write(out / "plan.json"),
+               planning_run.write_tree(outcome.result, outcome.plan, out / "tree.json")]
+    notes = []
+    if not args.no_viz:
+        written += _write_views(outcome, out, notes)
+    _summary(outcome, written, notes)
+    if outcome.result.reached:
+        return 0
+    _explain_failure(outcome, out)
+    return EXIT_NOT_REACHED
+
+
+def _write_views(outcome, out: Path, notes: list) -> list:
+    written = []
+    replay, figures = _viz("replay"), _viz("figures")
+    if replay is not None and hasattr(replay, "write_replay"):
+        written.append(replay.write_replay(outcome.plan, outcome.anatomy, outcome.statics,
+                                           out / "replay.html"))
+    else:
+        notes.append("replay.html not written: drake_cath.viz.replay is not built yet")
+    if figures is not None and hasattr(figures, "plot_plan"):
+        written.append(figures.plot_plan(outcome.plan, outcome.anatomy,
+                                         planning_run.explored_tips_mm(outcome.result),
+                                         out / "plan.png"))
+    else:
+        notes.append("plan.png not written: drake_cath.viz.figures is not built yet")
+    return written
+
+
+def _summary(outcome, written, notes):
+    from rich.console import Console
+    from rich.table import Table
+    r, plan = outcome.result, outcome.plan
+    table = Table(title=f"drake-cath plan: {outcome.scenario.name}", show_header=False)
+    rows = [("anatomy", outcome.anatomy.spec.name),
+            ("mode / solver / seed", f"{outcome.mode} / {outcome.statics.solver_name} / "
+                                     f"{outcome.seed}"),
+            ("reached", "yes" if r.reached else "NO"),
+            ("tip error", f"{plan.result['tip_error_mm']:.2f} mm (tolerance "
+                          f"{plan.goal['tolerance_mm']:.2f} mm)"),
+            ("explored configurations", f"{r.explored} ({len(r.nodes)} kept in the tree)"),
+            ("planning time", f"{r.planning_s:.1f} s"),
+            ("plan steps", f"{len(plan.steps)}"),
+            ("max exact-mesh penetration", f"{plan.extra['max_penetration_mm']:.4f} mm"),
+            ("stopped because", r.stop_reason)]
+    rows += [("wrote", str(p)) for p in written]
+    rows += [("note", n) for n in notes]
+    for k, v in rows:
+        table.add_row(k, v)
+    Console().print(table)
+
+
+def _explain_failure(outcome, out: Path):
+    r, space, statics = outcome.result, outcome.space, outcome.statics
+    reach_mm = space.segments_max[0] * statics.l / MM
+    straight_mm = float(np.linalg.norm(outcome.task.p_W_target - statics.p_WB)) / MM
+    hint = (f" The target is {straight_mm:.1f} mm from the introducer in a straight line but "
+            f"'{statics.tools[0].name}' can be inserted at most {reach_mm:.1f} mm: give it more "
+            f"travel (scenario 'travel_mm') or start it deeper ('initial_insertion_mm')."
+            if straight_mm > reach_mm else
+            " Raise planner.max_explored / time_budget_s, try --mode guided, or check that the "
+            "tools can enter the target vessel.")
+    print(f"drake-cath plan: target not reached: best tip distance {r.best.distance_m / MM:.2f} mm"
+          f" (tolerance {outcome.task.tolerance_m / MM:.2f} mm) after {r.explored} explored "
+          f"configurations ({r.stop_reason}); the explored tree is saved in {out / 'tree.json'} "
+          f"and the path to the best node in {out / 'plan.json'} (result.reached = false)."
+          + hint, file=sys.stderr)

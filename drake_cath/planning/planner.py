@@ -1,0 +1,296 @@
+"""What every planning mode shares: the configuration space V = {M_j, θ_j}, DIR_KIN, the
+goal and avoid checks, the tree, the path and the Plan built from it.
+
+DIR_KIN solves the statics warm-started from the PARENT node's shape, so each tree edge is a
+quasi-static move of the real wire from the parent's equilibrium, and the path from V(0) to
+any node replays exactly as a sequence of warm-started solves (`replay_steps`). V(0) itself is
+solved cold (the tools inserted straight, as an operator would).
+
+A node is rejected (kept out of the tree, counted as explored) when the solve fails, when any
+node of any tool lies inside an avoid region, or when the exact mesh distance shows the
+shape penetrating the wall by more than MAX_PENETRATION_M (the solver sees a smooth field).
+"""
+
+import dataclasses
+import math
+import time
+from typing import Callable, Optional, Sequence
+
+import numpy as np
+
+from drake_cath.errors import PlanningError
+from drake_cath.statics import StaticsResult, TelescopingStatics
+
+MM = 1e-3
+MAX_PENETRATION_M = 0.05 * MM
+
+
+@dataclasses.dataclass
+class AvoidSphere:
+    name: str
+    center_W: np.ndarray  # m
+    radius_m: float
+
+
+@dataclasses.dataclass
+class Task:
+    """Where the tip must go (within tolerance) and where no part of a tool may go."""
+    p_W_target: np.ndarray
+    tolerance_m: float
+    avoid: list[AvoidSphere]
+    # Exact signed distance to the wall (m, positive inside) for the physical check; None
+    # skips it (analytic lumens, whose solver field is exact).
+    exact_signed_distance: Optional[Callable] = None
+
+    @classmethod
+    def from_anatomy(cls, anatomy, scenario=None) -> "Task":
+        target_W = np.asarray(anatomy.p_W_target, float)
+        tolerance = anatomy.target_tolerance_m
+        if scenario is not None and scenario.target_mm is not None:
+            target_W = anatomy.X_WAp @ (np.asarray(scenario.target_mm, float) * MM)
+        if scenario is not None and scenario.target_tolerance_mm is not None:
+            tolerance = scenario.target_tolerance_mm * MM
+        avoid = [AvoidSphere(a.name, np.asarray(a.center_W, float), a.radius_m)
+                 for a in anatomy.avoid]
+        return cls(target_W, tolerance, avoid, anatomy.exact_signed_distance)
+
+    def check_target(self, tip_radius_m: float):
+        """Refuses a target the tip cannot occupy, before any planning."""
+        if self.exact_signed_distance is None:
+            return
+        d = float(self.exact_signed_distance(self.p_W_target[None])[0])
+        if d <= 0:
+            p = self.p_W_target / MM
+            raise PlanningError(
+                f"the target ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) mm is outside the lumen "
+                f"(signed distance {d / MM:.2f} mm, positive inside); refused before planning. "
+                f"Move the target inside the vessel (anatomy YAML 'target.point' or the "
+                f"scenario's 'target_mm').")
+        if d < tip_radius_m and d + self.tolerance_m < tip_radius_m:
+            raise PlanningError(f"the target is {d / MM:.2f} mm from the wall, closer than the "
+                                f"tip's radius {tip_radius_m / MM:.2f} mm plus the tolerance; "
+                                f"move it toward the vessel's centre.")
+
+    def entered_avoid(self, p_W: np.ndarray) -> Optional[str]:
+        for region in self.avoid:
+            if np.any(np.linalg.norm(p_W - region.center_W, axis=1) < region.radius_m):
+                return region.name
+        return None
+
+
+@dataclasses.dataclass
+class SearchSpace:
+    """Bounds and steps of V = {M_j, θ_j} (innermost tool first)."""
+    initial_segments: list[int]
+    initial_rotations_rad: list[float]
+    segments_min: list[int]
+    segments_max: list[int]
+    actuated: list[int]
+    step_segments: int
+    step_rotation_rad: float
+    rotation_bounds_rad: tuple = (-math.pi, math.pi)
+
+    @classmethod
+    def from_scenario(cls, scenario, tools, tolerance_m: float) -> "SearchSpace":
+        from drake_cath.scenario import derived_steps
+        m0 = scenario.initial_segments()
+        # A tool's travel is the robot's stroke from V(0): the carriage starts at its proximal
+        # end with V(0) inserted (hardware/paper_actuator.yaml), so M_j ∈ [M_j(0), M_j(0) + T/l].
+        m_max = [m + t for m, t in zip(m0, scenario.travel_segments(tools))]
+        step_m, step_theta = derived_steps(scenario, tools, tolerance_m)
+        return cls(m0, scenario.initial_rotations_rad(), list(m0), m_max,
+                   scenario.actuated_indices(tools), step_m, step_theta)
+
+    def clamp(self, segments, rotations):
+        segments = [int(min(max(m, lo), hi)) for m, lo, hi in
+                    zip(segments, self.segments_min, self.segments_max)]
+        lo, hi = self.rotation_bounds_rad
+        rotations = [float(min(max(t, lo), hi)) for t in rotations]
+        return tuple(segments), tuple(round(t, 12) for t in rotations)
+
+
+@dataclasses.dataclass
+class Node:
+    index: int
+    parent: int  # -1 for V(0)
+    segments: tuple
+    rotations_rad: tuple
+    result: StaticsResult
+    distance_m: float  # tip to target
+    penetration_m: float  # worst exact-mesh penetration of this shape
+    depth: int
+
+    @property
+    def tip_W(self) -> np.ndarray:
+        return self.result.p_tip_W
+
+    @property
+    def key(self):
+        return self.segments, self.rotations_rad
+
+
+@dataclasses.dataclass
+class Attempt:
+    """One explored configuration (one DIR_KIN call)."""
+    parent: int
+    segments: tuple
+    rotations_rad: tuple
+    accepted: bool
+    reason: str  # "" when accepted
+    tip_W: Optional[np.ndarray]
+    node: int = -1
+
+
+@dataclasses.dataclass
+class PlanningResult:
+    nodes: list[Node]
+    attempts: list[Attempt]
+    goal: Optional[Node]
+    planning_s: float
+    stop_reason: str
+
+    @property
+    def explored(self) -> int:
+        return len(self.attempts)
+
+    @property
+    def reached(self) -> bool:
+        return self.goal is not None
+
+    @property
+    def best(self) -> Node:
+        return min(self.nodes, key=lambda n: n.distance_m)
+
+    def path(self, node: Optional[Node] = None) -> list[Node]:
+        """V(0) ... node (the goal, else the node nearest the target)."""
+        node = node or self.goal or self.best
+        path = [node]
+        while path[-1].parent >= 0:
+            path.append(self.nodes[path[-1].parent])
+        return path[::-1]
+
+    def explored_tips_W(self) -> np.ndarray:
+        return np.array([n.tip_W for n in self.nodes])
+
+
+class Planner:
+    """The shared machinery; a mode implements `search()`."""
+
+    mode = "base"
+
+    def __init__(self, statics: TelescopingStatics, task: Task, space: SearchSpace, *,
+                 max_explored: int = 100, time_budget_s: float = 900.0, seed: int = 0,
+                 progress: Optional[Callable[[int, int, float], None]] = None):
+        self.statics = statics
+        self.task = task
+        self.space = space
+        self.max_explored = int(max_explored)
+        self.time_budget_s = float(time_budget_s)
+        self.seed = int(seed)
+        self.rng = np.random.default_rng(self.seed)
+        self.progress = progress
+        self.nodes: list[Node] = []
+        self.attempts: list[Attempt] = []
+        self.index_of: dict = {}  # configuration -> node index
+        self.tried: set = set()  # (parent index, configuration) already solved
+        self.goal: Optional[Node] = None
+        self._start = 0.0
+
+    # ---- budget ------------------------------------------------------------------------
+
+    def elapsed_s(self) -> float:
+        return time.perf_counter() - self._start
+
+    def budget_left(self) -> bool:
+        return (self.goal is None and len(self.attempts) < self.max_explored
+                and self.elapsed_s() < self.time_budget_s)
+
+    def stop_reason(self) -> str:
+        if self.goal is not None:
+            return "goal reached"
+        if len(self.attempts) >= self.max_explored:
+            return f"explored-configuration budget ({self.max_explored}) used up"
+        if self.elapsed_s() >= self.time_budget_s:
+            return f"time budget ({self.time_budget_s:.0f} s) used up"
+        return "search space exhausted"
+
+    # ---- DIR_KIN -----------------------------------------------------------------------
+
+    def penetration_m(self, result: StaticsResult) -> float:
+        if self.task.exact_signed_distance is None:
+            return max(0.0, result.max_violation_m)
+        problem = self.statics.problem(result.segments, result.rotations_rad)
+        d = self.task.exact_signed_distance(result.p_W[1:])
+        return float(max(0.0, np.max(problem.node_radius[1:] - d)))
+
+    def dir_kin(self, parent: Optional[Node], segments, rotations) -> Optional[Node]:
+        """Solves V from the parent's shape; returns the new node, or None if rejected."""
+        segments, rotations = tuple(int(m) for m in segments), tuple(rotations)
+        warm = parent.result if parent is not None else None
+        result = self.statics.solve(list(segments), list(rotations), warm_start=warm)
+        parent_index = parent.index if parent is not None else -1
+        self.tried.add((parent_index, (segments, rotations)))
+        reason = ""
+        penetration = 0.0
+        if not result.success:
+            reason = f"statics failed: {result.status}"
+        else:
+            region = self.task.entered_avoid(result.p_W[: max(segments) + 1])
+            if region is not None:
+                reason = f"entered {region}"
+            else:
+                penetration = self.penetration_m(result)
+                if penetration > MAX_PENETRATION_M:
+                    reason = f"exact-mesh penetration {penetration / MM:.3f} mm"
+        tip = result.p_tip_W if result.success else None
+        attempt = Attempt(parent_index, segments, rotations, not reason, reason,
+                          None if tip is None else tip.copy())
+        self.attempts.append(attempt)
+        node = None
+        if not reason:
+            distance = float(np.linalg.norm(result.p_tip_W - self.task.p_W_target))
+            depth = parent.depth + 1 if parent is not None else 0
+            node = Node(len(self.nodes), parent_index, segments, rotations, result, distance,
+                        penetration, depth)
+            self.nodes.append(node)
+            self.index_of[node.key] = node.index
+            attempt.node = node.index
+            if distance < self.task.tolerance_m and self.goal is None:
+                self.goal = node
+        if self.progress is not None:
+            best = min((n.distance_m for n in self.nodes), default=math.inf)
+            self.progress(len(self.attempts), self.max_explored, best)
+        return node
+
+    def root(self) -> Node:
+        node = self.dir_kin(None, self.space.initial_segments, self.space.initial_rotations_rad)
+        if node is None:
+            raise PlanningError(f"the start configuration V(0) is infeasible "
+                                f"({self.attempts[-1].reason}); check the start pose and the "
+                                f"initial insertion in the anatomy and scenario YAML.")
+        return node
+
+    # ---- the run -----------------------------------------------------------------------
+
+    def search(self):
+        raise NotImplementedError
+
+    def plan(self) -> PlanningResult:
+        self._start = time.perf_counter()
+        self.search()
+        return PlanningResult(self.nodes, self.attempts, self.goal, self.elapsed_s(),
+                              self.stop_reason())
+
+
+def replay_steps(statics: TelescopingStatics, segments: Sequence[Sequence[int]],
+                 rotations_rad: Sequence[Sequence[float]]) -> list[StaticsResult]:
+    """Solves a sequence of configurations as the real wire sees them: V(0) cold, then each
+    step warm-started from the previous step's shape (the same rule as DIR_KIN)."""
+    results, previous = [], None
+    for m, theta in zip(segments, rotations_rad):
+        result = statics.solve(list(m), list(theta), warm_start=previous)
+        results.append(result)
+        if not result.success:
+            break
+        previous = result
+    return results

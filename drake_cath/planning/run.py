@@ -1,0 +1,186 @@
+"""From a scenario to a plan: load the anatomy and tools, build the statics and the planner of
+the chosen mode, plan, and turn the result into the plan file and the explored tree.
+
+Used by `drake-cath plan`, the plan benchmark and anyone who plans from Python:
+
+    outcome = plan_scenario(load_scenario("models/scenarios/lcca_default.yaml"))
+    outcome.plan.write("out/plan.json")
+"""
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+import drake_cath
+from drake_cath.planning.plan_file import Plan, PlanStep
+from drake_cath.planning.planner import (MAX_PENETRATION_M, PlanningResult, SearchSpace, Task)
+from drake_cath.scenario import Scenario, build_statics
+
+MM = 1e-3
+
+
+@dataclasses.dataclass
+class PlanOutcome:
+    scenario: Scenario
+    anatomy: object
+    statics: object
+    task: Task
+    space: SearchSpace
+    result: PlanningResult
+    plan: Plan
+    mode: str
+    seed: int
+
+    def tree_dict(self) -> dict:
+        return tree_dict(self.result, self.plan)
+
+
+def with_overrides(scenario: Scenario, mode=None, seed=None, solver=None, max_explored=None,
+                   time_budget_s=None) -> Scenario:
+    s = dataclasses.replace(scenario, planner=dataclasses.replace(scenario.planner),
+                            statics=dataclasses.replace(scenario.statics))
+    if mode is not None:
+        s.planner.mode = mode
+    if seed is not None:
+        s.planner.seed = int(seed)
+    if solver is not None:
+        s.statics.solver = solver
+    if max_explored is not None:
+        s.planner.max_explored = int(max_explored)
+    if time_budget_s is not None:
+        s.planner.time_budget_s = float(time_budget_s)
+    from drake_cath.scenario import validate_scenario
+    return validate_scenario(s)
+
+
+def load_scenario_anatomy(scenario: Scenario, X_AAp=None):
+    from drake_cath.anatomy.anatomy import load_anatomy
+    return load_anatomy(scenario.anatomy_path(), X_AAp)
+
+
+def make_planner(scenario: Scenario, anatomy, statics, task: Task, space: SearchSpace,
+                 progress: Optional[Callable] = None):
+    p = scenario.planner
+    common = dict(max_explored=p.max_explored, time_budget_s=p.time_budget_s, seed=p.seed,
+                  progress=progress)
+    if p.mode == "paper":
+        from drake_cath.planning.rrt import PaperRRT
+        return PaperRRT(statics, task, space, **common)
+    from drake_cath.planning.guided import GuidedSearch, build_geodesic
+    return GuidedSearch(statics, task, space, geodesic=build_geodesic(task, anatomy, statics,
+                                                                      space), **common)
+
+
+def prepare(scenario: Scenario, anatomy=None):
+    """(anatomy, tools, statics, task, space) of a scenario, with the target checked."""
+    anatomy = anatomy if anatomy is not None else load_scenario_anatomy(scenario)
+    tools = scenario.tool_specs()
+    statics = build_statics(scenario, anatomy, tools)
+    task = Task.from_anatomy(anatomy, scenario)
+    task.check_target(tools[0].radius_m)
+    space = SearchSpace.from_scenario(scenario, tools, task.tolerance_m)
+    return anatomy, tools, statics, task, space
+
+
+def plan_scenario(scenario: Scenario, anatomy=None, progress: Optional[Callable] = None,
+                  on_ready: Optional[Callable] = None) -> PlanOutcome:
+    anatomy, tools, statics, task, space = prepare(scenario, anatomy)
+    planner = make_planner(scenario, anatomy, statics, task, space, progress)
+    if on_ready is not None:
+        on_ready(planner)
+    result = planner.plan()
+    plan = make_plan(scenario, anatomy, tools, statics, task, space, result)
+    return PlanOutcome(scenario, anatomy, statics, task, space, result, plan,
+                       scenario.planner.mode, scenario.planner.seed)
+
+
+def _mm(v) -> list[float]:
+    return [round(float(x) / MM, 6) for x in v]
+
+
+def make_plan(scenario: Scenario, anatomy, tools, statics, task: Task, space: SearchSpace,
+              result: PlanningResult) -> Plan:
+    """The plan file of the tree path to the goal (or, unreached, to the best node)."""
+    l_mm = scenario.segment_length_mm
+    path = result.path()
+    steps = [PlanStep(segments=list(n.segments),
+                      insertion_mm=[round(m * l_mm, 9) for m in n.segments],
+                      rotation_deg=[round(math.degrees(t), 9) for t in n.rotations_rad],
+                      tip_mm=_mm(n.tip_W), energy_J=float(n.result.energy_J),
+                      contacts=int(len(n.result.contact_nodes))) for n in path]
+    X_WA = anatomy.X_WAp.GetAsMatrix4().copy()
+    X_WA[:3, 3] /= MM
+    end = path[-1]
+    return Plan(
+        segment_length_mm=l_mm,
+        tools=[{"name": t.name, "kind": t.kind, "outer_diameter_mm": t.outer_diameter_mm,
+                "travel_mm": t.travel_mm} for t in tools],
+        anatomy={"mesh": str(anatomy.spec.mesh_path()), "sha256": anatomy.sha256,
+                 "X_WA": X_WA.round(9).tolist(), "name": anatomy.spec.name,
+                 "yaml": str(scenario.anatomy_path())},
+        start={"point_mm": _mm(statics.p_WB),
+               "direction": [round(float(x), 9) for x in statics.R_WB[:, 2]],
+               "bend_reference": [round(float(x), 9) for x in statics.R_WB[:, 0]]},
+        goal={"target_mm": _mm(task.p_W_target), "tolerance_mm": task.tolerance_m / MM,
+              "avoid": [{"name": a.name, "center_mm": _mm(a.center_W),
+                         "radius_mm": a.radius_m / MM} for a in task.avoid]},
+        steps=steps,
+        result={"reached": result.reached, "tip_error_mm": round(end.distance_m / MM, 6),
+                "explored": result.explored, "planning_s": round(result.planning_s, 3),
+                "tree_nodes": len(result.nodes), "stop_reason": result.stop_reason,
+                "best_tip_distance_mm": round(result.best.distance_m / MM, 6)},
+        provenance={"version": drake_cath.__version__, "seed": scenario.planner.seed,
+                    "solver": statics.solver_name, "mode": scenario.planner.mode,
+                    "scenario": scenario.path},
+        extra={"max_penetration_mm": round(max(n.penetration_m for n in path) / MM, 6),
+               "penetration_limit_mm": MAX_PENETRATION_M / MM,
+               "planner": {"step_segments": space.step_segments,
+                           "step_rotation_deg": round(math.degrees(space.step_rotation_rad), 6),
+                           "max_explored": scenario.planner.max_explored,
+                           "time_budget_s": scenario.planner.time_budget_s,
+                           "actuated_tools": [tools[j].name for j in space.actuated],
+                           "segments_max": list(space.segments_max)}})
+
+
+def tree_dict(result: PlanningResult, plan: Plan) -> dict:
+    """The explored tree: every node kept, and every configuration tried (with why it was
+    rejected), in mm and degrees."""
+    path = {n.index for n in result.path()}
+    return {
+        "format": "drake_cath.tree/1",
+        "units": {"length": "mm", "angle": "deg"},
+        "mode": plan.provenance.get("mode"), "seed": plan.provenance.get("seed"),
+        "reached": result.reached, "stop_reason": result.stop_reason,
+        "target_mm": plan.goal["target_mm"], "tolerance_mm": plan.goal["tolerance_mm"],
+        "nodes": [{"id": n.index, "parent": n.parent, "segments": list(n.segments),
+                   "rotation_deg": [round(math.degrees(t), 6) for t in n.rotations_rad],
+                   "tip_mm": _mm(n.tip_W), "distance_mm": round(n.distance_m / MM, 6),
+                   "penetration_mm": round(n.penetration_m / MM, 6),
+                   "on_path": n.index in path} for n in result.nodes],
+        "attempts": [{"parent": a.parent, "segments": list(a.segments),
+                      "rotation_deg": [round(math.degrees(t), 6) for t in a.rotations_rad],
+                      "accepted": a.accepted, "reason": a.reason, "node": a.node,
+                      "tip_mm": None if a.tip_W is None else _mm(a.tip_W)}
+                     for a in result.attempts],
+    }
+
+
+def write_tree(result: PlanningResult, plan: Plan, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(tree_dict(result, plan), indent=1))
+    return path
+
+
+def plan_controls(plan: Plan):
+    """(segments per step, rotations in rad per step) of a plan file."""
+    return ([list(s.segments) for s in plan.steps],
+            [[math.radians(t) for t in s.rotation_deg] for s in plan.steps])
+
+
+def explored_tips_mm(result: PlanningResult) -> np.ndarray:
+    return result.explored_tips_W() / MM

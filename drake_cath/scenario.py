@@ -1,0 +1,206 @@
+"""A planning scenario (models/scenarios/*.yaml): the anatomy, the tools, where they start and
+how the planner and the statics run. Loaded with pydrake's yaml_load_typed, so a misspelt key
+is an error that names the file and the field.
+
+Lengths are in mm and angles in degrees here (the YAML's units); `build_statics` turns them
+into the SI statics. Paths (the anatomy YAML, tool YAMLs) are relative to the scenario file.
+
+Step sizes left at null are derived from the task and the tools (see `derived_steps`):
+- insertion ΔM: the largest whole number of segments whose length is at most 2ε, so a tip
+  advancing along a vessel cannot step over the goal ball of radius ε;
+- rotation Δθ: ε divided by the lateral offset of the innermost pre-bent tip from its axis,
+  so one rotation step sweeps the tip by about ε.
+"""
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from drake_cath.config import load_typed
+from drake_cath.errors import ConfigError
+from drake_cath.tools import ToolSpec, load_tool, segment_properties
+
+MM = 1e-3
+PLANNER_MODES = ("paper", "guided")
+SOLVERS = ("snopt", "ipopt", "fast")
+
+
+@dataclasses.dataclass
+class PlannerSettings:
+    # paper: the contact-aware RRT of Algorithm 1; guided: geodesic-guided motion primitives.
+    mode: str = "paper"
+    # Budget of explored configurations (statics solves); the paper explored 100.
+    max_explored: int = 100
+    time_budget_s: float = 900.0
+    seed: int = 0
+    # ΔM (segments) and Δθ (deg) of STEER and of the primitives; null derives them.
+    step_segments: Optional[int] = None
+    step_rotation_deg: Optional[float] = None
+    # Tools the planner may move, by name; empty means the innermost tool only (the paper
+    # actuated only the guidewire).
+    actuated_tools: list[str] = dataclasses.field(default_factory=list)
+
+
+@dataclasses.dataclass
+class StaticsSettings:
+    solver: str = "snopt"  # snopt | ipopt | fast
+
+
+@dataclasses.dataclass
+class Scenario:
+    name: str = ""
+    anatomy: str = ""  # anatomy YAML, relative to this file
+    tools: list[str] = dataclasses.field(default_factory=list)  # names or paths, innermost first
+    segment_length_mm: float = 1.25
+    initial_insertion_mm: list[float] = dataclasses.field(default_factory=lambda: [12.5, 12.5])
+    initial_rotation_deg: list[float] = dataclasses.field(default_factory=list)
+    # The robot's insertion stroke per tool from V(0) (mm); empty uses each tool's travel_mm.
+    travel_mm: list[float] = dataclasses.field(default_factory=list)
+    # Optional override of the anatomy's target, in the anatomy frame A (mm), and its ε.
+    target_mm: Optional[list[float]] = None
+    target_tolerance_mm: Optional[float] = None
+    planner: PlannerSettings = dataclasses.field(default_factory=PlannerSettings)
+    statics: StaticsSettings = dataclasses.field(default_factory=StaticsSettings)
+    description: str = ""
+
+    # Set by load_scenario.
+    path: str = ""
+
+    @property
+    def base_dir(self) -> Path:
+        return Path(self.path).resolve().parent if self.path else Path.cwd()
+
+    def anatomy_path(self) -> Path:
+        return (self.base_dir / self.anatomy).resolve()
+
+    def tool_specs(self) -> list[ToolSpec]:
+        specs = []
+        for name in self.tools:
+            relative = self.base_dir / name
+            specs.append(load_tool(relative if relative.suffix and relative.exists() else name))
+        return specs
+
+    @property
+    def segment_length_m(self) -> float:
+        return self.segment_length_mm * MM
+
+    def initial_segments(self) -> list[int]:
+        return [int(round(d / self.segment_length_mm)) for d in self.initial_insertion_mm]
+
+    def initial_rotations_rad(self) -> list[float]:
+        rotations = self.initial_rotation_deg or [0.0] * len(self.tools)
+        return [math.radians(r) for r in rotations]
+
+    def travel_segments(self, tools: list[ToolSpec]) -> list[int]:
+        travel = self.travel_mm or [t.travel_mm for t in tools]
+        return [int(math.floor(t / self.segment_length_mm + 1e-9)) for t in travel]
+
+    def actuated_indices(self, tools: list[ToolSpec]) -> list[int]:
+        if not self.planner.actuated_tools:
+            return [0]
+        names = [t.name for t in tools]
+        return [names.index(n) for n in self.planner.actuated_tools]
+
+
+def load_scenario(path) -> Scenario:
+    """Loads and checks a scenario YAML; raises ConfigError naming the problem and the fix."""
+    path = Path(path)
+    scenario = load_typed(Scenario, path, what="scenario")
+    scenario.path = str(path.resolve())
+    if not scenario.name:
+        scenario.name = path.stem
+    validate_scenario(scenario)
+    return scenario
+
+
+def validate_scenario(s: Scenario) -> Scenario:
+    where = s.path or s.name
+    if not s.anatomy:
+        raise ConfigError(f"{where}: missing 'anatomy' (the anatomy YAML, relative to the "
+                          f"scenario file, e.g. ../anatomy/arch_type1.yaml).")
+    if not s.anatomy_path().is_file():
+        raise ConfigError(f"{where}: anatomy file not found: {s.anatomy_path()} (from "
+                          f"'anatomy: {s.anatomy}'); the path is relative to the scenario file.")
+    if not s.tools:
+        raise ConfigError(f"{where}: 'tools' is empty; list the tools innermost first, e.g. "
+                          f"[radifocus_glidewire_035, glidecath_5f].")
+    n = len(s.tools)
+    if not s.segment_length_mm > 0:
+        raise ConfigError(f"{where}: 'segment_length_mm' must be positive (the paper uses 1.25).")
+    if len(s.initial_insertion_mm) != n:
+        raise ConfigError(f"{where}: 'initial_insertion_mm' has {len(s.initial_insertion_mm)} "
+                          f"entries for {n} tools; give one insertion (mm) per tool.")
+    if s.initial_rotation_deg and len(s.initial_rotation_deg) != n:
+        raise ConfigError(f"{where}: 'initial_rotation_deg' has {len(s.initial_rotation_deg)} "
+                          f"entries for {n} tools; give one rotation (deg) per tool, or none.")
+    if s.travel_mm and (len(s.travel_mm) != n or min(s.travel_mm) < 0):
+        raise ConfigError(f"{where}: 'travel_mm' needs one non-negative stroke (mm) per tool, "
+                          f"or none to use the tools' own travel_mm.")
+    for d in s.initial_insertion_mm:
+        m = d / s.segment_length_mm
+        if d <= 0 or abs(m - round(m)) > 1e-6:
+            raise ConfigError(f"{where}: initial insertion {d} mm is not a positive whole number "
+                              f"of {s.segment_length_mm} mm segments.")
+    p = s.planner
+    if p.mode not in PLANNER_MODES:
+        raise ConfigError(f"{where}: planner.mode '{p.mode}' is unknown; use one of "
+                          f"{', '.join(PLANNER_MODES)}.")
+    if p.max_explored < 1 or not p.time_budget_s > 0:
+        raise ConfigError(f"{where}: planner.max_explored and planner.time_budget_s must be "
+                          f"positive.")
+    if p.step_segments is not None and p.step_segments < 1:
+        raise ConfigError(f"{where}: planner.step_segments must be at least 1.")
+    if p.step_rotation_deg is not None and not 0 < p.step_rotation_deg <= 180:
+        raise ConfigError(f"{where}: planner.step_rotation_deg must be in (0, 180].")
+    if s.statics.solver not in SOLVERS:
+        raise ConfigError(f"{where}: statics.solver '{s.statics.solver}' is unknown; use one "
+                          f"of {', '.join(SOLVERS)}.")
+    tools = s.tool_specs()
+    names = [t.name for t in tools]
+    unknown = [a for a in p.actuated_tools if a not in names]
+    if unknown:
+        raise ConfigError(f"{where}: planner.actuated_tools {unknown} are not among the "
+                          f"scenario's tools {names}.")
+    if s.target_mm is not None and len(s.target_mm) != 3:
+        raise ConfigError(f"{where}: target_mm must be [x, y, z] in the anatomy frame (mm).")
+    return s
+
+
+def tip_offset_m(tool: ToolSpec, segment_length_m: float) -> float:
+    """Lateral distance of the unloaded tip from the straight body's axis (0 if straight)."""
+    from drake_cath.kinematics import ChainState
+    m = max(1, int(math.ceil(sum(t.length_mm for t in tool.tip_sections) * MM
+                             / segment_length_m)) + 1)
+    _, rest = segment_properties(tool, m, segment_length_m)
+    chain = ChainState(rest, segment_length_m, np.zeros(3), np.eye(3))
+    return float(np.hypot(*chain.p_W[-1, :2]))
+
+
+def derived_steps(scenario: Scenario, tools: list[ToolSpec], tolerance_m: float):
+    """(ΔM in segments, Δθ in rad): the scenario's values, or the derived ones (module doc)."""
+    l = scenario.segment_length_m
+    step_m = scenario.planner.step_segments
+    if step_m is None:
+        step_m = max(1, int(math.floor(2 * tolerance_m / l + 1e-9)))
+    if scenario.planner.step_rotation_deg is not None:
+        step_theta = math.radians(scenario.planner.step_rotation_deg)
+    else:
+        offset = tip_offset_m(tools[0], l)
+        step_theta = min(math.pi / 4, tolerance_m / offset) if offset > 1e-9 else math.pi / 4
+    return int(step_m), float(step_theta)
+
+
+def build_statics(scenario: Scenario, anatomy, tools: Optional[list[ToolSpec]] = None):
+    """The telescoping statics of the scenario's tools from the anatomy's start pose."""
+    from drake_cath.statics import TelescopingStatics
+    tools = tools if tools is not None else scenario.tool_specs()
+    solver = scenario.statics.solver
+    try:
+        return TelescopingStatics(tools, scenario.segment_length_m, anatomy.p_WB, anatomy.R_WB,
+                                  anatomy.lumen, solver=solver)
+    except ValueError as e:
+        raise ConfigError(f"{scenario.path}: statics.solver '{solver}' is not available here "
+                          f"({e}); use snopt or ipopt.") from None

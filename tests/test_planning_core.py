@@ -1,0 +1,140 @@
+"""The planners on a synthetic curved vessel (a torus, whose signed distance is exact):
+determinism, the goal and avoid checks, and the replay of a plan through the statics."""
+
+import math
+
+import numpy as np
+import pytest
+
+from drake_cath.lumen import TorusLumen
+from drake_cath.planning.geodesic import GeodesicField
+from drake_cath.planning.guided import GuidedSearch
+from drake_cath.planning.planner import (AvoidSphere, SearchSpace, Task, replay_steps)
+from drake_cath.planning.rrt import PaperRRT
+from drake_cath.scenario import Scenario, derived_steps, tip_offset_m
+from drake_cath.statics import TelescopingStatics
+from drake_cath.tools import load_tool
+
+MM = 1e-3
+BEND_RADIUS = 40 * MM
+LUMEN_RADIUS = 4 * MM
+L = 1.25 * MM
+
+
+def _torus_case(target_angle_deg=35.0, travel_segments=26, avoid=(), target_offset=0.0):
+    """A wire entering a torus tangentially at (R, 0, 0) along +y; the target
+    `target_angle_deg` further round, `target_offset` outward of the centreline."""
+    lumen = TorusLumen(BEND_RADIUS, LUMEN_RADIUS)
+    wire = load_tool("radifocus_glidewire_035")
+    p_WB = np.array([BEND_RADIUS, 0.0, 0.0])
+    R_WB = np.column_stack([[-1.0, 0, 0], [0, 0, 1.0], [0, 1.0, 0]])  # z = +y, x toward centre
+    statics = TelescopingStatics([wire], L, p_WB, R_WB, lumen)
+    phi = math.radians(target_angle_deg)
+    target = (BEND_RADIUS + target_offset) * np.array([math.cos(phi), math.sin(phi), 0.0])
+    task = Task(target, 2 * MM, list(avoid),
+                exact_signed_distance=lambda p: lumen.signed_distance(p)[0])
+    space = SearchSpace([4], [0.0], [4], [4 + travel_segments], [0], 3, math.radians(30))
+    return statics, task, space
+
+
+def _plan_signature(result):
+    return [(n.segments, n.rotations_rad, tuple(np.round(n.tip_W, 12))) for n in result.path()]
+
+
+def test_paper_rrt_same_seed_same_plan_and_tree():
+    runs = []
+    for _ in range(2):
+        statics, task, space = _torus_case(target_angle_deg=80.0)  # out of reach: full budget
+        runs.append(PaperRRT(statics, task, space, max_explored=12, seed=7).plan())
+    a, b = runs
+    assert a.explored == b.explored == 12
+    assert [(x.segments, x.rotations_rad) for x in a.attempts] == \
+        [(x.segments, x.rotations_rad) for x in b.attempts]
+    assert _plan_signature(a) == _plan_signature(b)
+    statics, task, space = _torus_case(target_angle_deg=80.0)
+    c = PaperRRT(statics, task, space, max_explored=12, seed=8).plan()
+    assert [(x.segments, x.rotations_rad) for x in c.attempts] != \
+        [(x.segments, x.rotations_rad) for x in a.attempts]
+
+
+def test_paper_rrt_steer_moves_every_actuated_coordinate_by_one_step():
+    statics, task, space = _torus_case(target_angle_deg=80.0)
+    result = PaperRRT(statics, task, space, max_explored=10, seed=3).plan()
+    for n in result.nodes[1:]:
+        parent = result.nodes[n.parent]
+        dm = abs(n.segments[0] - parent.segments[0])
+        dt = abs(n.rotations_rad[0] - parent.rotations_rad[0])
+        # sign(0) = 0: a draw with the same segment count leaves it unchanged.
+        assert dm in (0, space.step_segments) or n.segments[0] in (space.segments_min[0],
+                                                                   space.segments_max[0])
+        assert dt == pytest.approx(space.step_rotation_rad) or \
+            abs(abs(n.rotations_rad[0]) - math.pi) < 1e-9
+
+
+def _torus_geodesic(task, statics):
+    lumen = statics.lumen
+    bounds = (np.array([-50, -50, -6]) * MM, np.array([50, 50, 6]) * MM)
+    return GeodesicField.build(lambda p: lumen.signed_distance(p)[0], task.p_W_target,
+                               statics.p_WB, 60 * MM, statics.tools[0].radius_m, bounds,
+                               task.avoid, spacing_m=1 * MM)
+
+
+def test_geodesic_distance_follows_the_torus():
+    statics, task, space = _torus_case(target_angle_deg=180.0)
+    field = _torus_geodesic(task, statics)
+    # Half way round, the shortest path of the wire's centre hugs the inner wall: an arc of
+    # radius R - (r - r_tool), far longer than the chord 2R through the torus' hole.
+    inner = BEND_RADIUS - (LUMEN_RADIUS - statics.tools[0].radius_m)
+    g = float(field(statics.p_WB[None])[0])
+    assert math.pi * inner * 0.99 < g < math.pi * inner * 1.09
+    assert g > 1.3 * np.linalg.norm(statics.p_WB - task.p_W_target)
+
+
+def test_guided_reaches_target_and_replay_reproduces_tips():
+    # Pushed round the bend, the wire rides the outer wall: the target lies on that side.
+    statics, task, space = _torus_case(target_angle_deg=35.0, target_offset=2.5 * MM)
+    planner = GuidedSearch(statics, task, space, max_explored=40,
+                           geodesic=_torus_geodesic(task, statics))
+    result = planner.plan()
+    assert result.reached, result.stop_reason
+    path = result.path()
+    assert np.linalg.norm(path[-1].tip_W - task.p_W_target) < task.tolerance_m
+    assert path[0].segments == (4,) and path[0].parent == -1
+    # The shapes along the path are those of a sequential replay from V(0).
+    replay = replay_steps(statics, [n.segments for n in path], [n.rotations_rad for n in path])
+    assert all(r.success for r in replay)
+    tips = np.array([r.p_tip_W for r in replay])
+    assert np.max(np.linalg.norm(tips - np.array([n.tip_W for n in path]), axis=1)) < 0.1 * MM
+    # A torus pushes the wire against its outer wall: the plan is contact-aware.
+    assert max(len(n.result.contact_nodes) for n in path) > 0
+    assert max(n.penetration_m for n in path) <= 0.05 * MM
+
+
+def test_nodes_entering_an_avoid_region_are_rejected():
+    # A sphere on the centreline 20° round the torus: every straight advance must cross it.
+    phi = math.radians(20.0)
+    sphere = AvoidSphere("blocked", BEND_RADIUS * np.array([math.cos(phi), math.sin(phi), 0]),
+                         LUMEN_RADIUS + 0.5 * MM)
+    statics, task, space = _torus_case(target_angle_deg=35.0, avoid=[sphere],
+                                       target_offset=2.5 * MM)
+    planner = GuidedSearch(statics, task, space, max_explored=8,
+                           geodesic=_torus_geodesic(task, statics))
+    result = planner.plan()
+    assert not result.reached
+    assert any(a.reason == "entered blocked" for a in result.attempts)
+    for n in result.nodes:
+        p = n.result.p_W[: max(n.segments) + 1]
+        assert np.all(np.linalg.norm(p - sphere.center_W, axis=1) >= sphere.radius_m)
+
+
+def test_derived_steps_from_tolerance_and_tip_shape():
+    wire = load_tool("radifocus_glidewire_035")
+    # 45° over the distal 10 mm: the tip's offset from the body's axis is L(1 - cos φ)/φ.
+    phi = math.radians(45)
+    exact = 10 * MM * (1 - math.cos(phi)) / phi
+    assert tip_offset_m(wire, L) == pytest.approx(exact, rel=1e-9)
+    scenario = Scenario(anatomy="x", tools=["radifocus_glidewire_035"],
+                        initial_insertion_mm=[12.5])
+    step_m, step_theta = derived_steps(scenario, [wire], 2 * MM)
+    assert step_m == 3  # 3 x 1.25 mm <= 2ε = 4 mm < 4 x 1.25 mm
+    assert step_theta == pytest.approx(2 * MM / exact)
