@@ -26,9 +26,10 @@ MM = 1e-3
 # The smooth field's grid spacing comes from the anatomy: a fraction of the smallest lumen
 # radius at the landmarks, and fine enough for the facet edges. The exact distance has a
 # kink (a jump |Δn| in its gradient) on the medial sheet of every facet edge, and a cubic
-# B-spline misses a kink by up to ~0.23 |Δn| h (measured on the stEVE tree; see sdf.py), so
-# h <= TARGET_ERROR / (0.23 |Δn|) at the 90th percentile (by length) of edges in reach. The bounds keep
-# the build within time and memory on coarse meshes, at the cost of accuracy near sharp edges.
+# B-spline misses a kink by up to ~0.23 |Δn| h (measured on the stEVE tree; 0.19 |Δn| h for
+# one kink in 1D), so h <= TARGET_ERROR / (0.23 |Δn|) at the 90th percentile (by length) of
+# the edges in reach. The bounds keep the build within time and memory on coarse meshes, at
+# the cost of accuracy near their sharpest edges.
 SPACING_PER_RADIUS = 1.0 / 8.0
 KINK_ERROR_PER_SPACING = 0.23
 TARGET_ERROR_M = 0.05 * MM
@@ -101,6 +102,11 @@ class SmoothLumen:
         p_A = (np.atleast_2d(p_W) - self.p_WA) @ self.R_WA
         d, grad_A = self.field(p_A)
         return d, grad_A @ self.R_WA.T
+
+    def signed_distance_hessian(self, p_W) -> np.ndarray:
+        """∇²d (n, 3, 3) in the world frame."""
+        p_A = (np.atleast_2d(p_W) - self.p_WA) @ self.R_WA
+        return self.R_WA @ self.field.signed_distance_hessian(p_A) @ self.R_WA.T
 
     def covers(self, p_W) -> np.ndarray:
         """True where the fine (accurate) field is defined."""

@@ -12,7 +12,6 @@ import numpy as np
 from pydrake.common import MemoryFile
 from pydrake.geometry import (GeometryInstance, InMemoryMesh, MakePhongIllustrationProperties,
                               Mesh, ProximityProperties, Rgba, SceneGraph)
-from pydrake.math import RigidTransform
 from pydrake.systems.framework import DiagramBuilder
 
 
@@ -73,7 +72,3 @@ class DrakeExactDistance:
             results = self.query_object.ComputeSignedDistanceToPoint(p, threshold=np.inf)
             d[i] = -results[0].distance if results else -np.inf
         return d
-
-
-def identity_pose() -> RigidTransform:
-    return RigidTransform()
