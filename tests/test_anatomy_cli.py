@@ -71,3 +71,12 @@ def test_inspect_text_output(inverted_tube_yaml, capfd):
     out = capfd.readouterr().out
     assert "winding      inward (fixed)" in out
     assert "landmark     target" in out
+
+
+def test_inspect_sdf_checks_the_field(inverted_tube_yaml, capfd):
+    assert cli.main(["anatomy", "inspect", str(inverted_tube_yaml), "--json", "--sdf"]) == 0
+    report = json.loads(capfd.readouterr().out)["sdf"]
+    assert report["points"] > 1000
+    # The tube's end-cap rims are 90° edges: the kink bound 0.23 |Δn| h of sdf.py applies.
+    assert report["max_abs_error_mm"] <= 0.23 * math.sqrt(2) * report["spacing_mm"]
+    assert 0.3 <= report["spacing_mm"] <= 0.6

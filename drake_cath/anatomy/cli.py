@@ -28,6 +28,9 @@ def register(subparsers):
     q.add_argument("yaml", help="anatomy YAML (models/anatomy/*.yaml)")
     q.add_argument("--json", action="store_true", help="print one JSON object")
     q.add_argument("--png", metavar="FILE", help="write coronal and sagittal views here")
+    q.add_argument("--sdf", action="store_true",
+                   help="also build (or load from the cache) the smooth signed distance and "
+                        "check it against the exact mesh distance near the wall")
     q.set_defaults(func=run)
 
 
@@ -98,6 +101,20 @@ def inspect_report(anatomy: Anatomy) -> dict:
                              "signed_distance_mm": round(distances[name] / MM, 3)}
                       for name in points},
     }
+
+
+def sdf_report(anatomy: Anatomy, points: int = 5000) -> dict:
+    """The smooth field's resolution and its error against the exact distance at random
+    points within 3 mm of the wall (both sides) in the region the tools can reach."""
+    from drake_cath.anatomy.sdf_bench import wall_points
+    field = anatomy.field
+    p = wall_points(anatomy, points)
+    error = anatomy.lumen.signed_distance(p)[0] - anatomy.exact_signed_distance(p)
+    return {"spacing_mm": round(field.h / MM, 4), "band_mm": round(field.band / MM, 3),
+            "active_bricks": field.stats.active_bricks,
+            "build_s": round(field.stats.build_s, 2), "from_cache": field.stats.from_cache,
+            "points": len(p), "max_abs_error_mm": round(float(np.max(np.abs(error))) / MM, 4),
+            "max_overestimate_mm": round(float(np.max(error)) / MM, 4)}
 
 
 def _view_axes(anatomy: Anatomy) -> np.ndarray:
@@ -210,6 +227,8 @@ def run(args) -> int:
     for w in caught:
         print(f"drake-cath anatomy: warning: {w.message}", file=sys.stderr)
     report = inspect_report(anatomy)
+    if getattr(args, "sdf", False):
+        report["sdf"] = sdf_report(anatomy)
     if args.png:
         write_png(anatomy, report, args.png)
     if args.json:
@@ -225,6 +244,8 @@ def run(args) -> int:
         print(f"  branch       {b['name']:18s} radius {b['radius_mm']} mm")
     for name, v in report["landmarks"].items():
         print(f"  landmark     {name:24s} {v['signed_distance_mm']:8.3f} mm inside")
+    for key, value in report.get("sdf", {}).items():
+        print(f"  sdf          {key:22s} {value}")
     if args.png:
         print(f"  wrote        {args.png}")
     return 0
