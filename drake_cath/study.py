@@ -1,0 +1,177 @@
+"""`drake-cath study --scenario S --plan plan.json --out DIR`: how far can the anatomy move on
+the coronal plane before a plan, executed open-loop, fails? (paper section IV-B)
+
+The plan's controls are replayed unchanged in the anatomy moved by a lateral shift a, an
+axial shift b and a rotation α (drake_cath.study_grid), the tools clamped at the nominal
+introducer (drake_cath.study_replay). Writes DIR/study.json (`tolerance_ranges` and one row
+per grid point), DIR/study.csv, DIR/study_axes.png (success against each parameter),
+DIR/study_joint.png (heat maps of the joint grid) and prints the tolerance ranges beside the
+paper's. `--robust` also plans against sampled perturbations (drake_cath.planning.robust),
+studies that plan on the same grid in DIR/robust/ and compares the two.
+
+Grid points whose perturbation moves the fixed introducer out of the vessel are reported
+as "start outside lumen" (not solved) rather than refusing the grid: the paper's default
+±15 mm exceeds the 12.3 mm radius of the default arch's descending aorta, and those points
+are real failures of the setup, so they bound the tolerance range like any other failure.
+"""
+
+import argparse
+import dataclasses
+import os
+import sys
+import time
+from pathlib import Path
+
+from drake_cath.errors import ConfigError
+from drake_cath.study_grid import (AXES, GridSpec, check_grid_spec, grid_points, load_grid_spec,
+                                   parse_axis_range)
+
+BACKENDS = ("local", "ray")
+
+
+def register(subparsers):
+    p = subparsers.add_parser("study", help="robustness of a plan to anatomy motion",
+                              description=__doc__.split("\n\n")[0])
+    p.add_argument("--scenario", required=True, help="scenario YAML the plan was made with")
+    p.add_argument("--plan", required=True, help="plan.json to study")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--grid", help="grid spec YAML (drake_cath.study_grid.GridSpec)")
+    p.add_argument("--axis-range", action="append", default=[], metavar="AXIS=LO:HI:STEP",
+                   help=f"one-axis sweep of an axis ({', '.join(AXES)}), e.g. a_mm=-15:15:2.5;"
+                        f" repeatable; only the axes given are swept")
+    p.add_argument("--no-joint", action="store_true", help="skip the joint (pairwise) grid")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="local worker processes (default: all cores; 1 runs in-process)")
+    p.add_argument("--backend", choices=BACKENDS, default="local")
+    p.add_argument("--address", help="Ray cluster address (default: start a local Ray)")
+    p.add_argument("--solver", choices=("snopt", "ipopt", "fast"),
+                   help="statics solver (default: the scenario's)")
+    p.add_argument("--robust", action="store_true",
+                   help="also plan against the grid spec's sampled perturbations and study it")
+    p.add_argument("--json", action="store_true", help="print study.json's ranges as JSON")
+    p.set_defaults(func=run)
+
+
+def grid_from_args(args) -> GridSpec:
+    spec = load_grid_spec(args.grid) if args.grid else GridSpec()
+    if args.axis_range:
+        spec.one_axis.axes = []
+        for text in args.axis_range:
+            axis, r = parse_axis_range(text)
+            setattr(spec.one_axis, axis, r)
+            spec.one_axis.axes.append(axis)
+    if args.no_joint:
+        spec.joint.pairs = []
+    return check_grid_spec(spec, where=args.grid or "default grid")
+
+
+def execute(source, points, *, workers: int = 1, backend: str = "local", address=None,
+            progress_label: str = "study", quiet: bool = False) -> list[dict]:
+    """Runs every grid point and returns the rows in grid order."""
+    from drake_cath import study_exec
+    rows = {}
+    with _progress(quiet) as progress:
+        bar = progress.add_task(progress_label, total=len(points), failed=0)
+
+        def on_row(point, row):
+            rows[point.key()] = row
+            progress.update(bar, advance=1,
+                            failed=sum(not r["success"] for r in rows.values()))
+
+        if backend == "ray":
+            study_exec.run_ray(source, points, on_row, address=address,
+                               num_cpus=workers if address is None else None)
+        elif workers <= 1:
+            study_exec.run_serial(source, points, on_row)
+        else:
+            study_exec.run_pool(source, points, workers, on_row)
+    return [rows[p.key()] for p in points]
+
+
+def _progress(quiet: bool):
+    from rich.console import Console
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                               TimeElapsedColumn, TimeRemainingColumn)
+    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TextColumn("points, {task.fields[failed]} failed"), TimeElapsedColumn(),
+                    TimeRemainingColumn(), console=Console(stderr=True, quiet=quiet))
+
+
+def study_plan(scenario_path, plan_path, out: Path, spec: GridSpec, *, workers=1,
+               backend="local", address=None, solver=None, label="nominal plan",
+               quiet=False) -> dict:
+    """Studies one plan on the grid; writes DIR/study.json, .csv and figures."""
+    from drake_cath import study_exec, study_report
+    source = study_exec.WorldSource(str(Path(scenario_path).resolve()),
+                                    str(Path(plan_path).resolve()), spec.frame, solver)
+    world = study_exec._world(source)  # loads and checks in this process: refusals come here
+    points = grid_points(spec)
+    start = time.perf_counter()
+    rows = execute(source, points, workers=workers, backend=backend, address=address,
+                   progress_label=label, quiet=quiet)
+    elapsed = time.perf_counter() - start
+    header = {
+        "scenario": source.scenario_path, "plan": source.plan_path,
+        "anatomy": {"name": world.anatomy.spec.name, "sha256": world.anatomy.sha256},
+        "plan_reached": bool(world.plan.result.get("reached")),
+        "frame": world.frame.as_dict(), "grid": dataclasses.asdict(spec),
+        "tolerance_mm": world.scenario.target_tolerance_mm or
+        world.anatomy.target_tolerance_m * 1e3,
+        "backend": backend, "workers": workers, "wall_s": round(elapsed, 3),
+        "solver": next((r.get("solver") for r in rows if r.get("solver")), None)}
+    document = study_report.write_results(out, header, rows)
+    title = f"{world.anatomy.spec.name}: {label}"
+    study_report.plot_axes(rows, out / "study_axes.png", title, header["tolerance_mm"])
+    study_report.plot_heatmaps(rows, out / "study_joint.png", title)
+    return document
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from drake_cath import study_report
+    spec = grid_from_args(args)
+    if args.workers < 1:
+        raise ConfigError("--workers must be at least 1.")
+    if args.address and args.backend != "ray":
+        raise ConfigError("--address is for --backend ray; add --backend ray or drop it.")
+    out = Path(args.out)
+    common = dict(workers=args.workers, backend=args.backend, address=args.address,
+                  solver=args.solver)
+    documents = {"this plan": study_plan(args.scenario, args.plan, out, spec, **common)}
+    if args.robust:
+        from drake_cath.planning.robust import plan_robust
+        robust_dir = out / "robust"
+        outcome = plan_robust(args.scenario, spec, robust_dir / "plan.json",
+                              solver=args.solver, nominal_plan=args.plan)
+        documents["robust plan"] = study_plan(args.scenario, outcome.plan_path, robust_dir,
+                                              spec, label="robust plan", **common)
+        documents["robust plan"]["robust_planning"] = outcome.summary
+        _link_robust(out, documents)
+    console = Console()
+    console.print(study_report.summary_table(
+        documents, f"tolerance ranges (contiguous successes around 0): {Path(args.plan).name}"))
+    for name, d in documents.items():
+        counts = ", ".join(f"{k}: {v}" for k, v in sorted(d["outcomes"].items()))
+        console.print(f"{name}: {counts}; {d['wall_s']:.1f} s on {d['backend']} "
+                      f"({d['workers']} workers)")
+    console.print(f"wrote {out / 'study.json'}, {out / 'study.csv'}, {out / 'study_axes.png'}"
+                  + (f", {out / 'study_joint.png'}" if (out / 'study_joint.png').exists() else "")
+                  + (f" and {out / 'robust'}/" if args.robust else ""))
+    if args.json:
+        import json
+        print(json.dumps({k: d["tolerance_ranges"] for k, d in documents.items()}),
+              file=sys.stdout)
+    return 0
+
+
+def _link_robust(out: Path, documents: dict):
+    import json
+    path = out / "study.json"
+    nominal = json.loads(path.read_text())
+    robust = documents["robust plan"]
+    nominal["robust"] = {"study": str(out / "robust" / "study.json"),
+                         "plan": robust["plan"],
+                         "tolerance_ranges": robust["tolerance_ranges"],
+                         "planning": robust["robust_planning"]}
+    path.write_text(json.dumps(nominal, indent=1))
+    (out / "robust" / "study.json").write_text(json.dumps(robust, indent=1))

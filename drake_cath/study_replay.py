@@ -1,0 +1,232 @@
+"""Open-loop execution of a plan in a perturbed anatomy (paper section IV-B).
+
+The plan's control sequence (M_j, θ_j per step), computed on the nominal anatomy, is replayed
+unchanged after the vessels moved by X_AAp(a, b, α); the tools' base stays at the nominal
+introducer. Each step is a quasi-static solve warm-started from the previous step's shape
+(V(0) cold), the same rule the planner's DIR_KIN used, so the unperturbed replay reproduces
+the plan's own tips.
+
+Outcome of one grid point:
+- success: the final tip is within the target tolerance and no node of any tool ever entered
+  an avoid region;
+- "start outside lumen": the fixed introducer is not inside the moved vessel with the
+  outermost tool's clearance (nothing is solved: the tools would start in the wall);
+- "entered <region> at step k/N": the first step at which a node lay in an avoid sphere;
+- "solver failed at step k/N: <status>": no equilibrium inside the moved lumen;
+- "stalled": all steps ran but the tip ended outside the tolerance; the row gives where it
+  ended, the step after which it stopped approaching the target and the nearest landmark.
+"""
+
+import copy
+import dataclasses
+import math
+import time
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+import drake_cath
+from drake_cath.errors import DrakeCathError
+from drake_cath.planning.plan_file import Plan, PlanStep, read_plan
+from drake_cath.study_grid import CoronalFrame, GridPoint, PerturbationFrame
+
+MM = 1e-3
+# The plan's start pose and the scenario's must agree to this (mm): else the plan was made
+# for another introducer.
+START_MATCH_MM = 1e-3
+
+
+def perturbed_anatomy(nominal, X_AAp):
+    """The nominal anatomy with its vessels moved by X_AAp (X_WAp = X_WA · X_AAp).
+
+    A shallow copy that shares the mesh, the exact-distance tree and the smooth field (all in
+    frame A, so they are unchanged by a rigid motion) and recomputes only what lives in the
+    world: the mesh in W, the target, the avoid regions and the lumen. The tools' base
+    (p_WB, R_WB) stays nominal. Loading a perturbed anatomy from its YAML would read and
+    check the mesh again (~1 s); this costs a few milliseconds.
+    """
+    from drake_cath.anatomy.anatomy import AvoidRegionW
+    view = copy.copy(nominal)
+    view.__dict__.pop("lumen", None)
+    X_ApA_nominal = nominal.X_WAp.inverse()
+    view.X_AAp = nominal.X_AAp @ X_AAp
+    view.X_WAp = nominal.X_WA @ view.X_AAp
+    view.mesh_W = nominal.mesh_A.copy()
+    view.mesh_W.apply_transform(view.X_WAp.GetAsMatrix4())
+    view.p_W_target = view.X_WAp @ nominal.target_A
+    view.avoid = [AvoidRegionW(a.name, view.X_WAp @ (X_ApA_nominal @ a.center_W), a.radius_m)
+                  for a in nominal.avoid]
+    return view
+
+
+def plan_controls_rad(plan: Plan):
+    return ([list(s.segments) for s in plan.steps],
+            [[math.radians(t) for t in s.rotation_deg] for s in plan.steps])
+
+
+def check_plan_matches(plan: Plan, plan_path, anatomy, statics, scenario) -> None:
+    """Refuses a plan made for another anatomy, introducer, tool set or segment length."""
+    sha = plan.anatomy.get("sha256")
+    if sha != anatomy.sha256:
+        raise DrakeCathError(
+            f"{plan_path} was planned on anatomy '{plan.anatomy.get('name', '?')}' (mesh sha256 "
+            f"{str(sha)[:12]}...) but scenario {Path(scenario.path).name} uses "
+            f"'{anatomy.spec.name}' (sha256 {anatomy.sha256[:12]}...); study a plan made for "
+            f"this scenario's anatomy, or pass the scenario the plan was made with.")
+    names = [t.name for t in statics.tools]
+    if plan.tool_names != names:
+        raise DrakeCathError(f"{plan_path} moves tools {plan.tool_names} but the scenario has "
+                             f"{names}; use the scenario the plan was made with.")
+    if abs(plan.segment_length_mm - statics.l / MM) > 1e-9:
+        raise DrakeCathError(f"{plan_path} has {plan.segment_length_mm} mm segments, the "
+                             f"scenario {statics.l / MM} mm; use the scenario the plan was "
+                             f"made with.")
+    start = np.asarray(plan.start.get("point_mm", []), float)
+    if start.shape != (3,) or np.linalg.norm(start - statics.p_WB / MM) > START_MATCH_MM:
+        raise DrakeCathError(f"{plan_path} starts at {start.tolist()} mm but the scenario's "
+                             f"introducer is at {(statics.p_WB / MM).round(3).tolist()} mm; "
+                             f"use the scenario the plan was made with.")
+
+
+@dataclasses.dataclass
+class ReplayWorld:
+    """Everything a worker builds once: scenario, plan, nominal anatomy, tools, frame."""
+    scenario: object
+    plan: Plan
+    anatomy: object
+    tools: list
+    frame: CoronalFrame
+    segments: list
+    rotations_rad: list
+
+    @classmethod
+    def load(cls, scenario_path, plan_path, frame: Optional[PerturbationFrame] = None,
+             solver: Optional[str] = None) -> "ReplayWorld":
+        from drake_cath.planning.run import load_scenario_anatomy, with_overrides
+        from drake_cath.scenario import build_statics, load_scenario
+        scenario = load_scenario(scenario_path)
+        if solver is not None:
+            scenario = with_overrides(scenario, solver=solver)
+        plan = read_plan(plan_path)
+        anatomy = load_scenario_anatomy(scenario)
+        tools = scenario.tool_specs()
+        statics = build_statics(scenario, anatomy, tools)
+        check_plan_matches(plan, plan_path, anatomy, statics, scenario)
+        anatomy.lumen  # build (or load) the smooth field once per worker
+        coronal = CoronalFrame.from_spec(frame or PerturbationFrame(), anatomy.landmarks_A())
+        segments, rotations = plan_controls_rad(plan)
+        return cls(scenario, plan, anatomy, tools, coronal, segments, rotations)
+
+    def landmarks_W(self, anatomy) -> dict:
+        return {name: anatomy.X_WAp @ p for name, p in self.anatomy.landmarks_A().items()
+                if not name.startswith("avoid:")}
+
+
+def replay_point(world: ReplayWorld, point: GridPoint) -> dict:
+    """Replays the plan open-loop at one grid point; returns the study row (mm, deg)."""
+    from drake_cath.planning.planner import Task
+    from drake_cath.scenario import build_statics
+    start_time = time.perf_counter()
+    X_AAp = world.frame.X_AAp(point.a_mm, point.b_mm, point.alpha_deg)
+    anatomy = perturbed_anatomy(world.anatomy, X_AAp)
+    statics = build_statics(world.scenario, anatomy, world.tools)
+    task = Task.from_anatomy(anatomy, world.scenario)
+    row = {**point.as_dict(), "group": point.group, "success": False, "failure": "",
+           "tip_error_mm": None, "steps_run": 0, "steps": len(world.segments),
+           "tip_mm": None, "tips_mm": [], "max_penetration_mm": None, "solver": "",
+           "seconds": 0.0}
+    clearance = max(t.radius_m for t in world.tools)
+    d_start = float(anatomy.exact_signed_distance(statics.p_WB[None])[0])
+    if d_start < clearance:
+        row["failure"] = (f"start outside lumen: the fixed introducer is {d_start / MM:.2f} mm "
+                          f"from the moved wall (needs {clearance / MM:.2f} mm)")
+        row["seconds"] = round(time.perf_counter() - start_time, 3)
+        return row
+    previous, tips, distances, penetration = None, [], [], 0.0
+    n = len(world.segments)
+    for k, (segments, rotations) in enumerate(zip(world.segments, world.rotations_rad)):
+        result = statics.solve(segments, rotations, warm_start=previous)
+        row["solver"] = result.solver
+        if not result.success:
+            row["failure"] = f"solver failed at step {k}/{n - 1}: {result.status}"
+            break
+        row["steps_run"] = k + 1
+        tips.append(result.p_tip_W.copy())
+        distances.append(float(np.linalg.norm(result.p_tip_W - task.p_W_target)))
+        d = anatomy.exact_signed_distance(result.p_W[1:])
+        radius = statics.problem(segments, rotations).node_radius[1:]
+        penetration = max(penetration, float(np.max(radius - d)), 0.0)
+        region = task.entered_avoid(result.p_W[: max(segments) + 1])
+        if region is not None:
+            row["failure"] = f"entered {region} at step {k}/{n - 1}"
+            break
+        previous = result
+    row["tips_mm"] = [(t / MM).round(6).tolist() for t in tips]
+    row["max_penetration_mm"] = round(penetration / MM, 6)
+    if tips:
+        row["tip_mm"] = row["tips_mm"][-1]
+        row["tip_error_mm"] = round(distances[-1] / MM, 6)
+    if not row["failure"]:
+        if distances[-1] < task.tolerance_m:
+            row["success"] = True
+        else:
+            row["failure"] = _stall_text(world, anatomy, tips, distances, task.tolerance_m)
+    row["seconds"] = round(time.perf_counter() - start_time, 3)
+    return row
+
+
+def _stall_text(world, anatomy, tips, distances, tolerance_m) -> str:
+    best = int(np.argmin(distances))
+    landmarks = world.landmarks_W(anatomy)
+    near = min(landmarks, key=lambda name: np.linalg.norm(landmarks[name] - tips[-1]))
+    where = ", ".join(f"{v:.1f}" for v in tips[-1] / MM)
+    return (f"stalled: tip ended {distances[-1] / MM:.1f} mm from the target (tolerance "
+            f"{tolerance_m / MM:.1f} mm) at ({where}) mm near {near.replace('branch:', '')}; "
+            f"closest {distances[best] / MM:.1f} mm at step {best}/{len(distances) - 1}")
+
+
+def plan_from_controls(scenario, segments, rotations_deg, out_path=None, anatomy=None) -> Plan:
+    """A plan file for a hand-made control sequence (V(0) cold, then warm steps), with the
+    tips the statics gives: for studying a sequence the planner did not produce."""
+    from drake_cath.planning.planner import Task, replay_steps
+    from drake_cath.planning.run import load_scenario_anatomy
+    from drake_cath.scenario import build_statics
+    anatomy = anatomy if anatomy is not None else load_scenario_anatomy(scenario)
+    tools = scenario.tool_specs()
+    statics = build_statics(scenario, anatomy, tools)
+    task = Task.from_anatomy(anatomy, scenario)
+    rotations = [[math.radians(t) for t in r] for r in rotations_deg]
+    results = replay_steps(statics, segments, rotations)
+    if len(results) < len(segments) or not results[-1].success:
+        raise DrakeCathError(f"the control sequence fails at step {len(results) - 1}: "
+                             f"{results[-1].status}; shorten or change it.")
+    l_mm = scenario.segment_length_mm
+    steps = [PlanStep(list(m), [m_j * l_mm for m_j in m], list(t),
+                      (r.p_tip_W / MM).round(6).tolist(), float(r.energy_J),
+                      int(len(r.contact_nodes)))
+             for m, t, r in zip(segments, rotations_deg, results)]
+    error = float(np.linalg.norm(results[-1].p_tip_W - task.p_W_target))
+    X_WA = anatomy.X_WAp.GetAsMatrix4().copy()
+    X_WA[:3, 3] /= MM
+    plan = Plan(
+        segment_length_mm=l_mm,
+        tools=[{"name": t.name, "kind": t.kind} for t in tools],
+        anatomy={"mesh": str(anatomy.spec.mesh_path()), "sha256": anatomy.sha256,
+                 "X_WA": X_WA.round(9).tolist(), "name": anatomy.spec.name},
+        start={"point_mm": (statics.p_WB / MM).round(6).tolist(),
+               "direction": statics.R_WB[:, 2].round(9).tolist(),
+               "bend_reference": statics.R_WB[:, 0].round(9).tolist()},
+        goal={"target_mm": (task.p_W_target / MM).round(6).tolist(),
+              "tolerance_mm": task.tolerance_m / MM,
+              "avoid": [{"name": a.name, "center_mm": (a.center_W / MM).round(6).tolist(),
+                         "radius_mm": a.radius_m / MM} for a in task.avoid]},
+        steps=steps,
+        result={"reached": error < task.tolerance_m, "tip_error_mm": round(error / MM, 6),
+                "explored": len(steps), "planning_s": 0.0},
+        provenance={"version": drake_cath.__version__, "seed": None,
+                    "solver": statics.solver_name, "mode": "hand-made control sequence",
+                    "scenario": scenario.path})
+    if out_path is not None:
+        plan.write(out_path)
+    return plan
