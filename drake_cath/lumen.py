@@ -23,6 +23,10 @@ class FreeSpace:
         p_W = np.atleast_2d(p_W)
         return np.full(len(p_W), 1e3), np.zeros_like(p_W)
 
+    def signed_distance_hessian(self, p_W):
+        """∇²d (n, 3, 3): zero."""
+        return np.zeros((len(np.atleast_2d(p_W)), 3, 3))
+
 
 class TubeLumen:
     """A straight circular tube of `radius` about the line through `origin` along `axis`."""
@@ -38,6 +42,15 @@ class TubeLumen:
         rho = np.linalg.norm(radial, axis=1)
         grad = -radial / np.maximum(rho, 1e-300)[:, None]
         return self.radius - rho, grad
+
+    def signed_distance_hessian(self, p_W):
+        """∇²d (n, 3, 3) = -(I - a aᵀ - ρ̂ ρ̂ᵀ) / ρ (the wall's curvature across the axis)."""
+        v = np.atleast_2d(p_W) - self.origin
+        radial = v - np.outer(v @ self.axis, self.axis)
+        rho = np.maximum(np.linalg.norm(radial, axis=1), 1e-300)
+        u = radial / rho[:, None]
+        across = np.eye(3) - np.outer(self.axis, self.axis) - u[:, :, None] * u[:, None, :]
+        return -across / rho[:, None, None]
 
 
 class TorusLumen:
@@ -62,3 +75,19 @@ class TorusLumen:
         dist = np.linalg.norm(w, axis=1)
         grad = -w / np.maximum(dist, 1e-300)[:, None]
         return self.radius - dist, grad
+
+    def signed_distance_hessian(self, p_W):
+        """∇²d (n, 3, 3) = -[(I - ŵŵᵀ) - (R/ρ) e_φ e_φᵀ] / |w|, with w the offset from the
+        nearest centreline point and e_φ the direction along the centreline."""
+        v = np.atleast_2d(p_W) - self.center
+        height = v @ self.normal
+        in_plane = v - np.outer(height, self.normal)
+        rho = np.maximum(np.linalg.norm(in_plane, axis=1), 1e-300)
+        u = in_plane / rho[:, None]
+        w = v - self.bend_radius * u
+        dist = np.maximum(np.linalg.norm(w, axis=1), 1e-300)
+        n = w / dist[:, None]
+        e_phi = np.cross(self.normal, u)
+        outer = lambda a: a[:, :, None] * a[:, None, :]  # noqa: E731
+        H = np.eye(3) - outer(n) - (self.bend_radius / rho)[:, None, None] * outer(e_phi)
+        return -H / dist[:, None, None]

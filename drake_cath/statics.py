@@ -48,6 +48,10 @@ class StaticsResult:
     contact_nodes: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, int))
     # The solver's last iterate, kept for diagnosis even when the solve failed.
     last_iterate: Optional[np.ndarray] = None
+    # Wall contact force per node 1..M (N; the lumen multipliers) and the nodes where it is
+    # positive: the fast path fills them and warm-starts from them.
+    multipliers: Optional[np.ndarray] = None
+    active_set: Optional[np.ndarray] = None
 
     @property
     def p_tip_W(self) -> Optional[np.ndarray]:
@@ -84,8 +88,8 @@ class TelescopingStatics:
     def __init__(self, tools: Sequence[ToolSpec], segment_length_m: float, p_WB, R_WB,
                  lumen: Optional[Lumen] = None, gravity_W=(0.0, 0.0, -9.81),
                  solver: str = "snopt"):
-        if solver not in ("snopt", "ipopt"):
-            raise ValueError(f"solver must be 'snopt' or 'ipopt', got {solver!r}")
+        if solver not in ("snopt", "ipopt", "fast"):
+            raise ValueError(f"solver must be 'snopt', 'ipopt' or 'fast', got {solver!r}")
         self.tools = list(tools)
         self.l = float(segment_length_m)
         self.p_WB = np.asarray(p_WB, float)
@@ -94,7 +98,8 @@ class TelescopingStatics:
         self.has_walls = not isinstance(self.lumen, FreeSpace)
         self.gravity_W = np.asarray(gravity_W, float)
         self.solver_name = solver
-        self._solver = SnoptSolver() if solver == "snopt" else IpoptSolver()
+        # "fast" is drake_cath.fast_statics, with SNOPT as its fallback.
+        self._solver = IpoptSolver() if solver == "ipopt" else SnoptSolver()
 
     # ---- the model ---------------------------------------------------------------------
 
@@ -197,7 +202,7 @@ class TelescopingStatics:
 
     def solver_options(self) -> SolverOptions:
         options = SolverOptions()
-        if self.solver_name == "snopt":
+        if self.solver_name in ("snopt", "fast"):
             sid = SnoptSolver.id()
             options.SetOption(sid, "Major optimality tolerance", 1e-8)
             options.SetOption(sid, "Major feasibility tolerance", 1e-10)
@@ -216,6 +221,9 @@ class TelescopingStatics:
               warm_start=None, tip_force_W=None) -> StaticsResult:
         start = time.perf_counter()
         problem = self.problem(segments, rotations_rad, tip_force_W)
+        if self.solver_name == "fast":
+            from drake_cath.fast_statics import solve_fast
+            return solve_fast(self, problem, warm_start, start)
         prog, gamma = self.build_program(problem)
         guess = self.initial_guess(problem, warm_start).ravel()
         result = self._solver.Solve(prog, guess, self.solver_options())

@@ -81,6 +81,31 @@ def _tricubic(coeffs_flat, base, strides, t, h):
     return value, grad
 
 
+def _tricubic_hessian(coeffs_flat, base, strides, t, h):
+    """Second derivatives (n, 3, 3) of the B-splines of `_tricubic`."""
+    key = tuple(int(s) for s in strides)
+    a = np.arange(4)
+    offsets = (a[:, None, None] * key[0] + a[None, :, None] * key[1]
+               + a[None, None, :] * key[2]).ravel()
+    n = len(base)
+    c = coeffs_flat[base[:, None] + offsets[None, :]].astype(float).reshape(n, 4, 4, 4)
+    weights = []
+    for k in range(3):
+        s = t[:, k]
+        w, dw = _bspline_weights(s)
+        ddw = np.stack([1.0 - s, 3 * s - 2, 1 - 3 * s, s], axis=1)
+        weights.append((w, dw, ddw))
+    H = np.empty((n, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            order = [0, 0, 0]
+            order[i] += 1
+            order[j] += 1
+            wx, wy, wz = (weights[k][order[k]] for k in range(3))
+            H[:, i, j] = H[:, j, i] = np.einsum("nabc,na,nb,nc->n", c, wx, wy, wz)
+    return H / (h * h)
+
+
 @dataclasses.dataclass
 class FieldStats:
     build_s: float = 0.0
@@ -165,6 +190,26 @@ class SmoothSignedDistance:
 
     def signed_distance(self, p_A):
         return self(p_A)
+
+    def signed_distance_hessian(self, p_A) -> np.ndarray:
+        """∇²d (n, 3, 3) of the fine field; zero where only the conservative fallback
+        answers (outside the band, where a tool never rests)."""
+        p = np.atleast_2d(np.asarray(p_A, float))
+        u = (p - self.origin) / self.h
+        cell = np.floor(u).astype(np.int64)
+        brick = cell // self.brick
+        in_box = np.all((brick >= 0) & (brick < self.num_bricks), axis=1)
+        ids = np.full(len(p), -1, np.int64)
+        b = brick[in_box]
+        ids[in_box] = self.brick_index[b[:, 0], b[:, 1], b[:, 2]]
+        fine = ids >= 0
+        H = np.zeros((len(p), 3, 3))
+        if fine.any():
+            local = cell[fine] - brick[fine] * self.brick
+            base = ids[fine] * self._strides[0] * (self.brick + 3) + local @ self._strides
+            H[fine] = _tricubic_hessian(self.coeffs.reshape(-1), base, self._strides,
+                                        u[fine] - cell[fine], self.h)
+        return H
 
     # -- construction -------------------------------------------------------------------------
     @classmethod

@@ -1,0 +1,273 @@
+"""Compiled (numba) kernels of the fast statics path: the chain, its Jacobians and the
+exact Lagrangian Hessian, with the same kinematics as drake_cath.kinematics.
+
+Notation (segment s runs from node s to node s+1, node 0 the base; positions relative to
+the base point, which is harmless since everything is translation invariant):
+
+    R_{s+1} = R_s E(γ_s),  p_{s+1} = p_s + l R_s c(γ_s),  c = J_l(γ) e3 (the chord)
+    ∂p_k/∂γ_s = G_s - [p_k]^ B_s  for k > s, with
+    B_s = R_s J_l(γ_s) (world angular velocity of everything distal per unit δγ_s) and
+    G_s = l R_s D_s + [p_{s+1}]^ B_s,  D_s = ∂c/∂γ_s.
+
+For node "forces" w_k held fixed, Φ = Σ_k w_k·p_k has gradient
+    g_s = G_sᵀ W_{s+1} + B_sᵀ Σ_{k>s} p_k × w_k,   W_{s+1} = Σ_{k>s} w_k,
+and Hessian (the chain-kinematics curvature) by suffix sums, O(M²) in all:
+    t < s:  H_st = P_s B_t,   P_s = l D_sᵀ R_sᵀ [W_{s+1}]^ + J_sᵀ R_sᵀ N_{s+1}
+    t = s:  H_ss = l ∇²(c·v) + ∂(J_lᵀ u)/∂γ + J_sᵀ R_sᵀ N_{s+1}ᵀ B_s
+with v = R_sᵀ W_{s+1}, u = R_sᵀ m_{s+1}, m_{s+1} = Σ_{k>s+1} r_k × w_k (moment about node s+1),
+N_{s+1} = Σ_{k>s+1} [r_k]^ [w_k]^, r_k = p_k - p_{s+1}: varying γ_t (t < s) turns everything
+beyond node t+1 rigidly, so only the world-fixed forces turn relative to frame s.
+"""
+
+import numpy as np
+from numba import njit
+
+# Below θ² = 4 the coefficients come from their power series in t = θ² (16 terms: error
+# < 1e-22), above it from the closed forms, which lose digits only at small θ.
+_SERIES_BELOW = 4.0
+_TERMS = 16
+
+
+@njit(cache=True)
+def _factorials():
+    f = np.empty(2 * _TERMS + 4)
+    f[0] = 1.0
+    for i in range(1, len(f)):
+        f[i] = f[i - 1] * i
+    return f
+
+
+@njit(cache=True)
+def coefficients(t, fact):
+    """sinc = sin θ/θ, a = (1-cos θ)/θ², b = (θ-sin θ)/θ³ and a', a'', b', b'' in t = θ²."""
+    out = np.zeros(7)
+    if t < _SERIES_BELOW:
+        tp = 1.0  # t^n
+        for n in range(_TERMS):
+            sign = 1.0 if n % 2 == 0 else -1.0
+            out[0] += sign * tp / fact[2 * n + 1]
+            out[1] += sign * tp / fact[2 * n + 2]
+            out[2] += sign * tp / fact[2 * n + 3]
+            tp *= t
+        tp = 1.0  # t^(n-1)
+        for n in range(1, _TERMS):
+            sign = 1.0 if n % 2 == 0 else -1.0
+            out[3] += sign * n * tp / fact[2 * n + 2]
+            out[5] += sign * n * tp / fact[2 * n + 3]
+            tp *= t
+        tp = 1.0  # t^(n-2)
+        for n in range(2, _TERMS):
+            sign = 1.0 if n % 2 == 0 else -1.0
+            out[4] += sign * n * (n - 1) * tp / fact[2 * n + 2]
+            out[6] += sign * n * (n - 1) * tp / fact[2 * n + 3]
+            tp *= t
+        return out
+    th = np.sqrt(t)
+    s, c = np.sin(th), np.cos(th)
+    out[0] = s / th
+    out[1] = (1.0 - c) / t
+    out[2] = (th - s) / (t * th)
+    out[3] = (th * s - 2.0 + 2.0 * c) / (2.0 * t * t)
+    out[4] = (t * c - 5.0 * th * s + 8.0 - 8.0 * c) / (4.0 * t * t * t)
+    out[5] = (-2.0 * th - th * c + 3.0 * s) / (2.0 * t * t * th)
+    out[6] = (8.0 * th + 7.0 * th * c + t * s - 15.0 * s) / (4.0 * t * t * t * th)
+    return out
+
+
+@njit(cache=True)
+def _skew(v):
+    S = np.zeros((3, 3))
+    S[0, 1], S[0, 2] = -v[2], v[1]
+    S[1, 0], S[1, 2] = v[2], -v[0]
+    S[2, 0], S[2, 1] = -v[1], v[0]
+    return S
+
+
+@njit(cache=True)
+def _cross(a, b):
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
+
+
+@njit(cache=True)
+def chain(gamma, l, R0):
+    """Node positions (relative to the base) and frames, and per segment: the chord
+    Jacobian D, J_l, B, G and the coefficients (M, 7)."""
+    fact = _factorials()
+    M = gamma.shape[0]
+    p = np.zeros((M + 1, 3))
+    R = np.empty((M + 1, 3, 3))
+    D = np.empty((M, 3, 3))
+    Jl = np.empty((M, 3, 3))
+    B = np.empty((M, 3, 3))
+    G = np.empty((M, 3, 3))
+    coef = np.empty((M, 7))
+    R[0] = R0
+    I3 = np.eye(3)
+    for s in range(M):
+        w = gamma[s]
+        t = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+        k = coefficients(t, fact)
+        coef[s] = k
+        a, b, da, db = k[1], k[2], k[3], k[5]
+        W = _skew(w)
+        W2 = W @ W
+        E = I3 + k[0] * W + a * W2
+        Jl[s] = I3 + a * W + b * W2
+        cross_e3 = np.array([w[1], -w[0], 0.0])
+        double = np.array([w[2] * w[0], w[2] * w[1], w[2] * w[2] - t])
+        chord = np.array([a * cross_e3[0] + b * double[0], a * cross_e3[1] + b * double[1],
+                          1.0 + a * cross_e3[2] + b * double[2]])
+        Ds = np.zeros((3, 3))
+        Ds[0, 1] += a
+        Ds[1, 0] -= a
+        for i in range(3):
+            Ds[i, i] += b * w[2]
+            Ds[i, 2] += b * w[i]
+            Ds[2, i] -= 2.0 * b * w[i]
+            for j in range(3):
+                Ds[i, j] += 2.0 * (cross_e3[i] * da + double[i] * db) * w[j]
+        D[s] = Ds
+        p[s + 1] = p[s] + l * (R[s] @ chord)
+        R[s + 1] = R[s] @ E
+        B[s] = R[s] @ Jl[s]
+    for s in range(M):
+        G[s] = l * (R[s] @ D[s]) + _skew(p[s + 1]) @ B[s]
+    return p, R, D, Jl, B, G, coef
+
+
+@njit(cache=True)
+def force_gradient(p, B, G, w):
+    """∇_γ Σ_k w_k·p_k as (M, 3); w (M+1, 3), w_0 unused."""
+    M = B.shape[0]
+    g = np.empty((M, 3))
+    Wsum = np.zeros(3)
+    Msum = np.zeros(3)
+    for s in range(M - 1, -1, -1):
+        Wsum += w[s + 1]
+        Msum += _cross(p[s + 1], w[s + 1])
+        g[s] = G[s].T @ Wsum + B[s].T @ Msum
+    return g
+
+
+@njit(cache=True)
+def constraint_jacobian(p, B, G, nodes, normals, scale):
+    """Rows scale·∇_γ (n_k·p_k) for the listed nodes (n, 3M)."""
+    M = B.shape[0]
+    A = np.zeros((len(nodes), 3 * M))
+    for i in range(len(nodes)):
+        k = nodes[i]
+        n = normals[i]
+        mu = _cross(p[k], n)
+        for s in range(k):
+            for j in range(3):
+                A[i, 3 * s + j] = scale * (G[s, 0, j] * n[0] + G[s, 1, j] * n[1]
+                                           + G[s, 2, j] * n[2] + B[s, 0, j] * mu[0]
+                                           + B[s, 1, j] * mu[1] + B[s, 2, j] * mu[2])
+    return A
+
+
+@njit(cache=True)
+def _chord_hessian(w, k, v):
+    """∇²_γ (c(γ)·v) (3, 3)."""
+    t = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+    b, da, dda, db, ddb = k[2], k[3], k[4], k[5], k[6]
+    q = np.array([-v[1], v[0], 0.0])
+    phi = w[0] * q[0] + w[1] * q[1]
+    wv = w[0] * v[0] + w[1] * v[1] + w[2] * v[2]
+    psi = w[2] * wv - t * v[2]
+    dpsi = np.array([w[2] * v[0] - 2 * v[2] * w[0], w[2] * v[1] - 2 * v[2] * w[1],
+                     wv + w[2] * v[2] - 2 * v[2] * w[2]])
+    H = np.zeros((3, 3))
+    for i in range(3):
+        for j in range(3):
+            gi_a, gj_a = 2 * da * w[i], 2 * da * w[j]
+            gi_b, gj_b = 2 * db * w[i], 2 * db * w[j]
+            h = (4 * dda * phi + 4 * ddb * psi) * w[i] * w[j]
+            h += gi_a * q[j] + q[i] * gj_a + gi_b * dpsi[j] + dpsi[i] * gj_b
+            d2psi = -2 * v[2] if i == j else 0.0
+            if i == 2:
+                d2psi += v[j]
+            if j == 2:
+                d2psi += v[i]
+            h += b * d2psi
+            if i == j:
+                h += 2 * da * phi + 2 * db * psi
+            H[i, j] = h
+    return H
+
+
+@njit(cache=True)
+def _left_jacobian_transpose_derivative(w, k, u):
+    """∂(J_l(γ)ᵀ u)/∂γ at fixed u (3, 3)."""
+    t = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+    a, b, da, db = k[1], k[2], k[3], k[5]
+    wu = w[0] * u[0] + w[1] * u[1] + w[2] * u[2]
+    wxu = _cross(w, u)
+    dbl = wu * w - t * u
+    H = a * _skew(u)
+    for i in range(3):
+        for j in range(3):
+            H[i, j] += -wxu[i] * 2 * da * w[j] + dbl[i] * 2 * db * w[j]
+            H[i, j] += b * ((wu if i == j else 0.0) + w[i] * u[j] - 2 * u[i] * w[j])
+    return H
+
+
+@njit(cache=True)
+def force_hessian(gamma, l, p, R, D, Jl, B, coef, w):
+    """∇²_γ Σ_k w_k·p_k at fixed w (3M, 3M), by suffix sums (see the module docstring)."""
+    M = B.shape[0]
+    H = np.zeros((3 * M, 3 * M))
+    P = np.empty((M, 3, 3))
+    Wsum = np.zeros(3)
+    Msum = np.zeros(3)
+    S = np.zeros((3, 3))
+    trace = 0.0
+    for s in range(M - 1, -1, -1):
+        wk, pk = w[s + 1], p[s + 1]
+        Wsum += wk
+        Msum += _cross(pk, wk)
+        for i in range(3):
+            for j in range(3):
+                S[i, j] += wk[i] * pk[j]
+        trace += wk[0] * pk[0] + wk[1] * pk[1] + wk[2] * pk[2]
+        # N = Σ (w rᵀ - (r·w) I), r = p_k - p_{s+1}
+        N = S - np.outer(Wsum, pk)
+        diag = trace - (Wsum[0] * pk[0] + Wsum[1] * pk[1] + Wsum[2] * pk[2])
+        for i in range(3):
+            N[i, i] -= diag
+        Rt = R[s].T
+        v = Rt @ Wsum
+        u = Rt @ (Msum - _cross(pk, Wsum))
+        JRt = Jl[s].T @ Rt
+        P[s] = l * (D[s].T @ Rt) @ _skew(Wsum) + JRt @ N
+        Hss = (l * _chord_hessian(gamma[s], coef[s], v)
+               + _left_jacobian_transpose_derivative(gamma[s], coef[s], u)
+               + JRt @ N.T @ B[s])
+        for i in range(3):
+            for j in range(3):
+                H[3 * s + i, 3 * s + j] = Hss[i, j]
+    for s in range(M):
+        for t in range(s):
+            blk = P[s] @ B[t]
+            for i in range(3):
+                for j in range(3):
+                    H[3 * s + i, 3 * t + j] = blk[i, j]
+                    H[3 * t + j, 3 * s + i] = blk[i, j]
+    return H
+
+
+@njit(cache=True)
+def add_wall_curvature(H, p, B, G, nodes, hessians, weights):
+    """H += Σ_i weights_i J_kᵀ hessians_i J_k, J_k = ∂p_k/∂γ for k = nodes_i (in place)."""
+    for i in range(len(nodes)):
+        k = nodes[i]
+        Jk = np.zeros((3, 3 * k))
+        Pk = _skew(p[k])
+        for s in range(k):
+            blk = G[s] - Pk @ B[s]
+            for a in range(3):
+                for j in range(3):
+                    Jk[a, 3 * s + j] = blk[a, j]
+        T = hessians[i] @ Jk
+        H[:3 * k, :3 * k] += weights[i] * (Jk.T @ T)

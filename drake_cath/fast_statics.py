@@ -1,0 +1,337 @@
+"""The fast path of the statics: SQP with the exact Lagrangian Hessian on the same problem
+as TelescopingStatics.build_program (same ChainProblem, same scaled cost, same lumen
+constraint (d(p_k) - r_k)/l ≥ 0), to the same optimum.
+
+Each iteration at γ with wall multipliers λ (cost scaled by 1/max Q, as the program is):
+
+    ∇²L = scale·diag(Q) + ∇²_γ Σ_k w_k·p_k  -  Σ_k (λ_k/l) J_kᵀ ∇²d(p_k) J_k,
+    w_k = -scale·F_k - λ_k ∇d(p_k)/l
+
+(the chain-kinematics curvature by the O(M²) suffix-sum recursion of fast_kernels; without
+it Gauss-Newton stalls, because the wall forces are large). The QP
+min ½pᵀHp + gᵀp s.t. A p + c ≥ 0 is solved in its dual, min ½λᵀ(A H⁻¹Aᵀ)λ - (A H⁻¹g - c)ᵀλ
+over λ ≥ 0: one Cholesky H = LLᵀ, one triangular solve Y = L⁻¹Aᵀ over the constraints near
+the wall, and a primal active-set method on the bounds, warm-started from the previous
+multipliers. An ℓ1 merit line search with a second-order correction globalises it.
+
+A failed fast solve (iteration limit, line-search or QP breakdown) falls back to SNOPT on the
+MathematicalProgram; the result says so ("fast->snopt"). A base outside the lumen by more
+than a segment length is refused outright: no shape can satisfy the wall there.
+"""
+
+import dataclasses
+import time
+from typing import Optional
+
+import numpy as np
+from scipy.linalg.lapack import dpotrf, dtrtrs
+
+from drake_cath import fast_kernels as fk
+
+# Constraints with clearance below this many segment lengths enter each QP; the others are
+# checked against the QP step afterwards and added only if the step would violate them.
+CANDIDATE_CLEARANCE = 1.0
+ARMIJO = 1e-4
+
+
+@dataclasses.dataclass
+class FastOptions:
+    max_iterations: int = 200
+    step_tolerance_rad: float = 1e-9  # a full step this small ends the iteration
+    max_step_rad: float = 0.5  # per component; longer QP steps are shortened
+    qp_iterations: int = 400
+    qp_tolerance: float = 1e-13  # linearised clearance, in segment lengths
+
+
+@dataclasses.dataclass
+class FastOutcome:
+    x: np.ndarray
+    multipliers: np.ndarray  # scaled λ (M,)
+    success: bool
+    status: str
+    iterations: int
+
+
+_CONTROLLER = None
+
+
+def _single_threaded_blas():
+    """OpenBLAS threads on these small matrices cost ~10x on 2 busy cores."""
+    global _CONTROLLER
+    if _CONTROLLER is None:
+        from threadpoolctl import ThreadpoolController
+        _CONTROLLER = ThreadpoolController()
+    return _CONTROLLER.limit(limits=1, user_api="blas")
+
+
+class _Point:
+    """Everything at one iterate that does not depend on the multipliers."""
+
+    def __init__(self, solver: "SqpSolver", x: np.ndarray):
+        s = solver
+        self.x = x
+        gamma = x.reshape(-1, 3)
+        (self.p, self.R, self.D, self.Jl, self.B, self.G,
+         self.coef) = fk.chain(gamma, s.l, s.R_WB)
+        self.p_W = self.p + s.p_WB
+        dx = x - s.x_rest
+        self.f = s.scale * (0.5 * np.dot(s.Q * dx, dx) - np.sum(s.F * self.p_W))
+        self.grad = s.scale * s.Q * dx + fk.force_gradient(self.p, self.B, self.G,
+                                                           -s.scale * s.F).ravel()
+        if s.has_walls:
+            d, self.normal = s.lumen.signed_distance(self.p_W[1:])
+            self.c = (d - s.radius) / s.l
+        else:
+            self.normal = np.zeros((s.M, 3))
+            self.c = np.full(s.M, np.inf)
+        self.violation = float(np.sum(np.maximum(0.0, -self.c)))
+        self.finite = bool(np.isfinite(self.f) and np.all(np.isfinite(self.grad)))
+
+    def merit(self, nu: float) -> float:
+        return self.f + nu * self.violation
+
+    def jacobian(self, rows: np.ndarray, l: float) -> np.ndarray:
+        return fk.constraint_jacobian(self.p, self.B, self.G, rows + 1, self.normal[rows],
+                                      1.0 / l)
+
+
+class SqpSolver:
+    """SQP for one ChainProblem of a TelescopingStatics."""
+
+    def __init__(self, statics, problem, options: Optional[FastOptions] = None):
+        self.statics = statics
+        self.problem = problem
+        self.options = options or FastOptions()
+        self.l = statics.l
+        self.p_WB, self.R_WB = statics.p_WB, statics.R_WB
+        self.lumen = statics.lumen
+        self.has_walls = statics.has_walls
+        self.M = problem.num_segments
+        self.Q = problem.Q
+        self.scale = 1.0 / np.max(problem.Q)  # as in build_program
+        self.x_rest = problem.gamma_rest.ravel()
+        self.F = problem.node_force_W
+        self.radius = problem.node_radius[1:]
+
+    # ---- the QP ------------------------------------------------------------------------
+
+    def _hessian(self, pt: _Point, lam: np.ndarray) -> np.ndarray:
+        w = -self.scale * self.F
+        active = np.flatnonzero(lam > 0)
+        if len(active):
+            w = w.copy()
+            w[active + 1] -= (lam[active] / self.l)[:, None] * pt.normal[active]
+        H = fk.force_hessian(pt.x.reshape(-1, 3), self.l, pt.p, pt.R, pt.D, pt.Jl, pt.B,
+                             pt.coef, w)
+        H[np.diag_indices_from(H)] += self.scale * self.Q
+        if len(active):
+            hessians = self.lumen.signed_distance_hessian(pt.p_W[active + 1])
+            fk.add_wall_curvature(H, pt.p, pt.B, pt.G, active + 1, hessians,
+                                  -lam[active] / self.l)
+        return H
+
+    @staticmethod
+    def _factor(H):
+        L, info = dpotrf(H, lower=1, clean=1, overwrite_a=0)
+        if info == 0:
+            return L, 0.0
+        # Indefinite (far from a stable equilibrium): shift until positive definite.
+        tau = 1e-6 * np.max(np.abs(np.diag(H)))
+        for _ in range(40):
+            L, info = dpotrf(H + tau * np.eye(len(H)), lower=1, clean=1)
+            if info == 0:
+                return L, tau
+            tau *= 10.0
+        raise FloatingPointError("the Lagrangian Hessian could not be made positive definite")
+
+    def _solve_qp(self, pt: _Point, L, lam0):
+        """Dual active set over the wall constraints: returns (p, λ (M,), Y, rows, G)."""
+        z = dtrtrs(L, pt.grad, lower=1)[0]
+        if not self.has_walls:
+            return -dtrtrs(L, z, lower=1, trans=1)[0], np.zeros(self.M), None, None, None
+        rows = np.flatnonzero((pt.c < CANDIDATE_CLEARANCE) | (lam0 > 0))
+        while True:
+            A = pt.jacobian(rows, self.l)
+            Y = dtrtrs(L, np.ascontiguousarray(A.T), lower=1)[0] if len(rows) else \
+                np.zeros((3 * self.M, 0))
+            Gd = Y.T @ Y
+            h = Y.T @ z - pt.c[rows]
+            lam_rows = _bound_qp(Gd, h, lam0[rows], self.options)
+            p = dtrtrs(L, Y @ lam_rows - z, lower=1, trans=1)[0]
+            others = np.setdiff1d(np.arange(self.M), rows)
+            if len(others) == 0:
+                break
+            # Linearised clearances of the constraints left out: add any the step violates.
+            slack = pt.c[others] + pt.jacobian(others, self.l) @ p
+            missed = others[slack < -self.options.qp_tolerance]
+            if len(missed) == 0:
+                break
+            rows = np.union1d(rows, missed)
+        lam = np.zeros(self.M)
+        lam[rows] = lam_rows
+        return p, lam, Y, rows, Gd
+
+    # ---- the iteration -----------------------------------------------------------------
+
+    def solve(self, x0: np.ndarray, lam0: Optional[np.ndarray] = None) -> FastOutcome:
+        opts = self.options
+        pt = _Point(self, np.asarray(x0, float).ravel().copy())
+        lam = np.zeros(self.M) if lam0 is None else np.maximum(np.asarray(lam0, float), 0.0)
+        nu = 0.0
+        if not pt.finite:
+            return FastOutcome(pt.x, lam, False, "non-finite start", 0)
+        for it in range(1, opts.max_iterations + 1):
+            H = self._hessian(pt, lam)
+            L, _ = self._factor(H)
+            p, lam_qp, Y, rows, Gd = self._solve_qp(pt, L, lam)
+            if not np.all(np.isfinite(p)) or not np.all(np.isfinite(lam_qp)):
+                return FastOutcome(pt.x, lam, False, "QP breakdown (non-finite step)", it)
+            nu = max(nu, 1.1 * float(np.max(lam_qp, initial=0.0)) + 1e-12)
+            step = float(np.max(np.abs(p), initial=0.0))
+            alpha = min(1.0, opts.max_step_rad / step) if step > 0 else 1.0
+            slope = float(pt.grad @ p) - nu * pt.violation
+            phi0 = pt.merit(nu)
+            new = _Point(self, pt.x + alpha * p)
+            accepted = new.finite and new.merit(nu) <= phi0 + ARMIJO * alpha * slope
+            if not accepted and alpha == 1.0 and Y is not None and new.finite:
+                corrected = self._second_order_correction(pt, p, new, L, Y, rows, Gd, lam_qp)
+                if corrected is not None and corrected.merit(nu) <= phi0 + ARMIJO * slope:
+                    new, accepted = corrected, True
+            while not accepted:
+                alpha *= 0.5
+                if alpha < 1e-12:
+                    return FastOutcome(pt.x, lam, False,
+                                       f"line search failed at iteration {it}", it)
+                new = _Point(self, pt.x + alpha * p)
+                accepted = new.finite and new.merit(nu) <= phi0 + ARMIJO * alpha * slope
+            lam = lam + alpha * (lam_qp - lam) if alpha < 1.0 else lam_qp
+            pt = new
+            if alpha == 1.0 and step <= opts.step_tolerance_rad:
+                self.final = pt
+                return FastOutcome(pt.x, lam, True, f"converged in {it} SQP iterations", it)
+        return FastOutcome(pt.x, lam, False,
+                           f"no convergence in {opts.max_iterations} SQP iterations",
+                           opts.max_iterations)
+
+    def _second_order_correction(self, pt, p, trial, L, Y, rows, Gd, lam_qp):
+        """Step back onto the active constraints' curved surfaces: p + p̂ with
+        p̂ = -H⁻¹A_aᵀ (A_a H⁻¹A_aᵀ)⁻¹ c_a(x + p) (the Maratos effect near the solution)."""
+        active = np.flatnonzero(lam_qp[rows] > 0)
+        if len(active) == 0:
+            return None
+        Ga = Gd[np.ix_(active, active)]
+        try:
+            mu = np.linalg.solve(Ga, trial.c[rows[active]])
+        except np.linalg.LinAlgError:
+            return None
+        correction = -dtrtrs(L, Y[:, active] @ mu, lower=1, trans=1)[0]
+        out = _Point(self, pt.x + p + correction)
+        return out if out.finite else None
+
+
+def _bound_qp(G, h, lam0, options: FastOptions) -> np.ndarray:
+    """min ½λᵀGλ - hᵀλ over λ ≥ 0 (G positive semidefinite), by a primal active-set method
+    from the feasible start max(λ0, 0); the working (free) set starts as the previous
+    active set, and every bound the subspace minimiser violates is freed at once."""
+    m = len(h)
+    lam = np.maximum(lam0, 0.0)
+    free = lam > 0
+    if m == 0:
+        return lam
+    ridge = 1e-13 * max(1.0, float(np.max(np.diag(G))))
+    for _ in range(options.qp_iterations):
+        F = np.flatnonzero(free)
+        target = np.zeros(m)
+        if len(F):
+            GF = G[np.ix_(F, F)] + ridge * np.eye(len(F))
+            target[F] = np.linalg.solve(GF, h[F])
+        negative = F[target[F] < 0]
+        if len(negative):
+            # Move toward the subspace minimiser until the first multiplier reaches zero.
+            ratios = lam[negative] / (lam[negative] - target[negative])
+            blocking = int(np.argmin(ratios))
+            lam = lam + ratios[blocking] * (target - lam)
+            lam[negative[blocking]] = 0.0
+            np.maximum(lam, 0.0, out=lam)
+            free[negative[blocking]] = False
+            continue
+        lam = target
+        slack = G @ lam - h
+        violated = (~free) & (slack < -options.qp_tolerance)
+        if not violated.any():
+            return lam
+        free |= violated
+    raise FloatingPointError("the wall QP did not settle (degenerate or infeasible contacts)")
+
+
+# ---- the entry point used by TelescopingStatics(solver="fast") -----------------------------
+
+def warm_multipliers(statics, problem, warm_start) -> Optional[np.ndarray]:
+    """Scaled wall multipliers from a previous result's contact forces, truncated or
+    extended with zeros (a new segment starts off the wall)."""
+    forces = getattr(warm_start, "multipliers", None)
+    if forces is None:
+        return None
+    M = problem.num_segments
+    lam = np.zeros(M)
+    n = min(M, len(forces))
+    lam[:n] = np.asarray(forces, float)[:n] * statics.l / np.max(problem.Q)
+    return lam
+
+
+def _refusal(statics, problem) -> Optional[str]:
+    if not statics.has_walls:
+        return None
+    d, _ = statics.lumen.signed_distance(statics.p_WB[None, :])
+    clearance = float(d[0]) - problem.node_radius[0]
+    if clearance < -statics.l:
+        return (f"refused: the tool base is {-clearance * 1e3:.3g} mm outside the lumen, so no "
+                f"node can reach it; move the start point (p_WB) inside the vessel")
+    return None
+
+
+def solve_fast(statics, problem, warm_start, start_time: float,
+               options: Optional[FastOptions] = None):
+    """SQP on the statics problem; SNOPT on the MathematicalProgram if it fails."""
+    from drake_cath.statics import _status_text
+    guess = statics.initial_guess(problem, warm_start).ravel()
+    refusal = _refusal(statics, problem)
+    if refusal is not None:
+        return statics.make_result(problem, guess, False, refusal,
+                                   time.perf_counter() - start_time, solver="fast")
+    try:
+        with _single_threaded_blas():
+            out = SqpSolver(statics, problem, options).solve(
+                guess, warm_multipliers(statics, problem, warm_start))
+    except (FloatingPointError, np.linalg.LinAlgError, ValueError) as e:
+        out = FastOutcome(guess, np.zeros(problem.num_segments), False, str(e), 0)
+    if out.success:
+        result = statics.make_result(problem, out.x, True, f"fast: {out.status}",
+                                     time.perf_counter() - start_time, solver="fast")
+        if result.success:
+            _attach_forces(statics, problem, result, out.multipliers)
+            return result
+        reason = result.status
+    else:
+        reason = out.status
+    prog, gamma = statics.build_program(problem)
+    snopt = statics._solver.Solve(prog, guess, statics.solver_options())
+    result = statics.make_result(
+        problem, snopt.GetSolution(gamma), snopt.is_success(),
+        f"fast failed ({reason}); snopt: {_status_text(snopt)}",
+        time.perf_counter() - start_time, solver="fast->snopt")
+    if result.success and statics.has_walls:
+        try:
+            binding = next(b for b in prog.GetAllConstraints()
+                           if b.evaluator().get_description() == "lumen")
+            _attach_forces(statics, problem, result,
+                           np.maximum(snopt.GetDualSolution(binding), 0.0))
+        except (StopIteration, RuntimeError):
+            pass
+    return result
+
+
+def _attach_forces(statics, problem, result, lam):
+    force = np.asarray(lam, float) / (statics.l / np.max(problem.Q))
+    result.multipliers = force
+    result.active_set = 1 + np.flatnonzero(force > 0)
