@@ -1,25 +1,33 @@
-"""Guided mode: a deterministic best-first search over motion primitives, ordered by the tip's
-distance to the target along the lumen (drake_cath.planning.geodesic).
+"""Guided mode: a deterministic best-first search over motion primitives, ordered by the
+distance still to go along the lumen (drake_cath.planning.geodesic).
 
 Why this and not a better random tree. Every explored configuration is a statics solve, the
 expensive part, so the search must spend solves where they help. The paper's RRT samples V
 uniformly: most samples pull the tree toward insertions and rotations that lead nowhere, and
 nothing tells it that the LSA is a dead end. The authors' 2026 follow-up (arXiv 2601.07945)
 replaced it with deterministic motion primitives and reported 100 % convergence; we do the
-same, with the in-lumen geodesic distance as the guide, which the anatomy alone defines:
-- a node's priority is the geodesic distance from its tip to the target (smaller first;
-  the newer node wins a tie, which keeps a straight run going);
-- each node's primitives are tried lazily, one solve at a time, in the order a clinician
-  would: advance the innermost actuated tool, then rotate it by ±Δθ, then advance the other
-  actuated tools, then retract (rotating a tool without a pre-bend does nothing, so it is
-  never tried);
-- the steps come from the task and the tools (drake_cath.scenario.derived_steps): ΔM·l ≤ 2ε,
-  so an advancing tip cannot step over the goal ball, and Δθ sweeps the pre-bent tip by ~ε;
-- each child is solved from its parent's shape (DIR_KIN), so every edge is a quasi-static
-  move, and a configuration already in the tree is not solved again.
+same, guided by the in-lumen geodesic distance g, which the anatomy alone defines:
+
+- Priority h = g(leading tip) + ½·lag: the leading tip (of whichever tool is inserted
+  furthest) opens the route, and the innermost tool, `lag` behind it along the tools, must
+  still follow. The ½ makes advancing the set together best, a leading catheter alone next
+  and the wire alone last while it is inside the catheter; with one tool h = g(tip).
+- Primitives, tried lazily one solve at a time in the order a clinician would: advance the
+  actuated tools together (a leading catheter keeps its lead), advance each alone
+  (innermost first), rotate the leading pre-bent tool by ±Δθ, retract each. Rotating a tool
+  without a pre-bend, or one whose curve is inside another tool, hardly moves anything, so
+  it is not tried.
+- A rotation child inherits its parent's priority when it is worse: a tip turning toward a
+  branch ostium first moves away from the target, and without this the search would give
+  up on the turn after one step. So rotations sweep quasi-statically, Δθ per step, trying
+  to advance at each angle, until the sweep finds a better route or reaches ±180°.
+- Steps come from the task and the tools (drake_cath.scenario.derived_steps): ΔM·l ≤ 2ε,
+  so an advancing tip cannot step over the goal ball, and Δθ sweeps the pre-bent tip by ~ε.
+- Each child is solved from its parent's shape (DIR_KIN), so every edge is a quasi-static
+  move; a configuration already in the tree is not solved again.
+
 The search is deterministic (the seed is recorded but unused) and complete over the lattice
-of primitives within the budget: when greedy advancing stalls (the LSA is rejected, or the
-tip buckles into the arch) it backs up to the best remaining node and tries its rotations.
+of primitives within the travel, given the budget.
 """
 
 import heapq
@@ -31,6 +39,8 @@ import numpy as np
 from drake_cath.planning.geodesic import GeodesicField
 from drake_cath.planning.planner import Node, Planner
 
+LAG_WEIGHT = 0.5
+
 
 class GuidedSearch(Planner):
     mode = "guided"
@@ -40,59 +50,75 @@ class GuidedSearch(Planner):
         self.geodesic = geodesic
         self._queue = []
         self._order = itertools.count()
+        self._priority: dict[int, float] = {}
+
+    def leading_tool(self, node: Node) -> int:
+        return int(np.argmax(node.segments))  # ties: the innermost
 
     def heuristic(self, node: Node) -> float:
-        h = float(self.geodesic(node.tip_W[None])[0])
-        return h if math.isfinite(h) else 1e3 + node.distance_m
+        lead = max(node.segments)
+        g = float(self.geodesic(node.result.p_W[lead][None])[0])
+        if not math.isfinite(g):
+            g = 1e3 + float(np.linalg.norm(node.result.p_W[lead] - self.task.p_W_target))
+        return g + LAG_WEIGHT * (lead - node.segments[0]) * self.statics.l
 
     def primitives(self, node: Node):
-        """Configurations reachable by one primitive, in the order they are tried."""
-        space, statics = self.space, self.statics
-        moves = []
+        """(configuration, is_rotation) reachable by one primitive, in the order tried."""
+        space = self.space
         actuated = list(space.actuated)
-        for rank, j in enumerate(actuated):
-            advance = list(node.segments)
-            advance[j] += space.step_segments
-            moves.append((advance, list(node.rotations_rad)))
-            if rank == 0 and _has_prebend(statics.tools[j]):
-                for sign in (+1, -1):
-                    turned = list(node.rotations_rad)
-                    turned[j] += sign * space.step_rotation_rad
-                    moves.append((list(node.segments), turned))
-        for j in actuated[1:]:
-            if _has_prebend(statics.tools[j]):
-                for sign in (+1, -1):
-                    turned = list(node.rotations_rad)
-                    turned[j] += sign * space.step_rotation_rad
-                    moves.append((list(node.segments), turned))
+        segments, rotations = list(node.segments), list(node.rotations_rad)
+        moves = []
+        if len(actuated) > 1:
+            moves.append(([m + space.step_segments if j in actuated else m
+                           for j, m in enumerate(segments)], rotations, False))
         for j in actuated:
-            retract = list(node.segments)
-            retract[j] -= space.step_segments
-            moves.append((retract, list(node.rotations_rad)))
-        for segments, rotations in moves:
-            key = space.clamp(segments, rotations)
-            lo, hi = space.rotation_bounds_rad
-            if key == node.key or any(not lo <= t <= hi for t in rotations):
+            moves.append((_shifted(segments, j, space.step_segments), rotations, False))
+        lead = self.leading_tool(node)
+        steerable = [j for j in actuated if _has_prebend(self.statics.tools[j])
+                     and segments[j] == segments[lead]]
+        for j in steerable:
+            for sign in (+1, -1):
+                moves.append((segments, _shifted(rotations, j, sign * space.step_rotation_rad),
+                              True))
+        for j in actuated:
+            moves.append((_shifted(segments, j, -space.step_segments), rotations, False))
+        lo, hi = space.rotation_bounds_rad
+        for m, t, is_rotation in moves:
+            key = space.clamp(m, t)
+            if key == node.key or any(not lo - 1e-9 <= x <= hi + 1e-9 for x in t):
                 continue
-            yield key
+            yield key, is_rotation
 
-    def _push(self, node: Node):
-        heapq.heappush(self._queue, (self.heuristic(node), -next(self._order), node.index,
+    def _push(self, node: Node, priority: float):
+        self._priority[node.index] = priority
+        heapq.heappush(self._queue, (priority, -next(self._order), node.index,
                                      self.primitives(node)))
 
     def search(self):
-        self._push(self.root())
+        root = self.root()
+        self._push(root, self.heuristic(root))
         while self.budget_left() and self._queue:
-            h, order, index, moves = self._queue[0]
-            key = next(moves, None)
-            if key is None:
+            _, _, index, moves = self._queue[0]
+            item = next(moves, None)
+            if item is None:
                 heapq.heappop(self._queue)
                 continue
+            key, is_rotation = item
             if key in self.index_of or (index, key) in self.tried:
                 continue
             child = self.dir_kin(self.nodes[index], *key)
-            if child is not None:
-                self._push(child)
+            if child is None:
+                continue
+            priority = self.heuristic(child)
+            if is_rotation:
+                priority = min(priority, self._priority[index])
+            self._push(child, priority)
+
+
+def _shifted(values, j, delta):
+    out = list(values)
+    out[j] += delta
+    return out
 
 
 def _has_prebend(tool) -> bool:
@@ -100,9 +126,8 @@ def _has_prebend(tool) -> bool:
 
 
 def build_geodesic(task, anatomy, statics, space) -> GeodesicField:
-    """The heuristic field for a task in an anatomy, within the innermost tool's reach."""
-    l = statics.l
-    reach = max(space.segments_max) * l + 4 * task.tolerance_m
+    """The heuristic field for a task in an anatomy, within the tools' reach."""
+    reach = max(space.segments_max) * statics.l + 4 * task.tolerance_m
     clearance = statics.tools[0].radius_m
     key = f"{anatomy.sha256}:{np.round(anatomy.X_WAp.GetAsMatrix4(), 9).tolist()}"
     return GeodesicField.build(task.exact_signed_distance, task.p_W_target, statics.p_WB, reach,

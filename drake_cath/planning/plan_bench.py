@@ -1,0 +1,59 @@
+"""`drake-cath bench plan`: the LCCA scenario planned in paper mode and in guided mode, with
+SNOPT and, where it exists, the fast solver. Planning time, explored configurations and
+success per case, and ratios to the baseline (paper mode, SNOPT) measured in the same run.
+
+Planning runs are long (each explored configuration is a statics solve), so each case is
+planned `--plan-repeats` times (default 1) and the median taken; a seeded paper-mode run and
+a guided run are deterministic, so repeats only measure time.
+"""
+
+import statistics
+from pathlib import Path
+
+from drake_cath.planning.run import load_scenario_anatomy, plan_scenario, with_overrides
+from drake_cath.scenario import load_scenario
+
+SCENARIO = Path(__file__).resolve().parents[2] / "models" / "scenarios" / "lcca_default.yaml"
+
+
+def _fast_available() -> bool:
+    import numpy as np
+
+    from drake_cath.statics import TelescopingStatics
+    from drake_cath.tools import load_tool
+    try:
+        TelescopingStatics([load_tool("radifocus_glidewire_035")], 1.25e-3, np.zeros(3),
+                           np.eye(3), solver="fast")
+    except ValueError:
+        return False
+    return True
+
+
+def run(args) -> dict:
+    scenario = load_scenario(getattr(args, "scenario", None) or SCENARIO)
+    repeats = max(1, int(getattr(args, "plan_repeats", 1) or 1))
+    anatomy = load_scenario_anatomy(scenario)
+    solvers = ["snopt"] + (["fast"] if _fast_available() else [])
+    cases = {}
+    for mode in ("paper", "guided"):
+        for solver in solvers:
+            s = with_overrides(scenario, mode=mode, solver=solver)
+            times, outcome = [], None
+            for _ in range(repeats):
+                outcome = plan_scenario(s, anatomy)
+                times.append(outcome.result.planning_s)
+            r = outcome.result
+            cases[f"{mode}_{solver}"] = {
+                "planning_s": statistics.median(times), "explored": r.explored,
+                "reached": r.reached, "tip_error_mm": outcome.plan.result["tip_error_mm"],
+                "plan_steps": len(outcome.plan.steps), "repeats": repeats}
+    base = cases["paper_snopt"]["planning_s"]
+    for name, row in cases.items():
+        row["ratio"] = row["planning_s"] / base if base > 0 else float("nan")
+    if "guided_fast" in cases:
+        cases["guided_fast"]["ratio_to_guided_snopt"] = (
+            cases["guided_fast"]["planning_s"] / cases["guided_snopt"]["planning_s"])
+    out = {"scenario": scenario.name, "baseline": "paper_snopt", **cases}
+    if "fast" not in solvers:
+        out["fast"] = "skipped: solver 'fast' not available in TelescopingStatics yet"
+    return out

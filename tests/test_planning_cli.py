@@ -1,0 +1,140 @@
+"""`drake-cath plan` on the bundled type I arch with short, fast tasks: the plan file, its
+replay through the statics, determinism, and every bad input."""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drake_cath.cli import main
+from drake_cath.errors import ConfigError
+from drake_cath.planning.plan_file import read_plan
+from drake_cath.planning.planner import replay_steps
+from drake_cath.planning.run import plan_controls
+from drake_cath.scenario import build_statics, load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+ARCH = ROOT / "models" / "anatomy" / "arch_type1.yaml"
+MM = 1e-3
+
+pytestmark = pytest.mark.skipif(not ARCH.is_file(), reason="default arch not generated yet")
+
+
+def _scenario(tmp_path, name="s", **fields) -> Path:
+    lines = [f"name: {name}", f"anatomy: {ARCH}", "tools: [radifocus_glidewire_035]",
+             "initial_insertion_mm: [12.5]"]
+    planner = fields.pop("planner", {})
+    lines += [f"{k}: {json.dumps(v)}" for k, v in fields.items()]
+    if planner:
+        lines.append("planner:")
+        lines += [f"  {k}: {json.dumps(v)}" for k, v in planner.items()]
+    path = tmp_path / f"{name}.yaml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@pytest.fixture(scope="module")
+def straight_target_mm(tmp_path_factory):
+    """Where the wire's tip is after a straight insertion to 31 segments (38.75 mm) up the
+    descending aorta: a target the guided planner reaches by seven advances."""
+    from drake_cath.anatomy.anatomy import load_anatomy
+    scenario = load_scenario(_scenario(tmp_path_factory.mktemp("t")))
+    anatomy = load_anatomy(ARCH)
+    statics = build_statics(scenario, anatomy)
+    result = statics.solve([31], [0.0])
+    assert result.success
+    p_A = anatomy.X_WAp.inverse().multiply(result.p_tip_W)
+    return [round(float(x) / MM, 4) for x in p_A]
+
+
+def test_plan_reaches_writes_plan_and_replays_from_v0(tmp_path, straight_target_mm, capsys):
+    path = _scenario(tmp_path, target_mm=straight_target_mm,
+                     planner={"mode": "guided", "max_explored": 15})
+    out = tmp_path / "out"
+    assert main(["plan", "--scenario", str(path), "--out", str(out), "--no-viz"]) == 0
+    plan = read_plan(out / "plan.json")
+    assert plan.result["reached"] is True
+    assert plan.result["tip_error_mm"] < plan.goal["tolerance_mm"]
+    assert plan.steps[0].segments == [10] and plan.steps[0].insertion_mm == [12.5]
+    assert all(s.insertion_mm[0] == pytest.approx(s.segments[0] * 1.25) for s in plan.steps)
+    assert plan.provenance["mode"] == "guided" and plan.provenance["solver"] == "snopt"
+    assert 0 <= plan.extra["max_penetration_mm"] <= 0.05
+    assert plan.result["explored"] <= 15
+    tree = json.loads((out / "tree.json").read_text())
+    assert len(tree["attempts"]) == plan.result["explored"]
+    assert "reached" in capsys.readouterr().out
+    # Replaying the steps through the statics from V(0) gives the recorded tips.
+    scenario = load_scenario(path)
+    from drake_cath.anatomy.anatomy import load_anatomy
+    statics = build_statics(scenario, load_anatomy(ARCH))
+    segments, rotations = plan_controls(plan)
+    results = replay_steps(statics, segments, rotations)
+    tips = np.array([r.p_tip_W for r in results]) / MM
+    assert np.max(np.linalg.norm(tips - np.array([s.tip_mm for s in plan.steps]), axis=1)) <= 0.1
+
+
+def test_paper_mode_same_seed_same_plan(tmp_path, straight_target_mm):
+    plans = []
+    for run in range(2):
+        path = _scenario(tmp_path, name=f"p{run}", target_mm=straight_target_mm,
+                         planner={"mode": "paper", "max_explored": 6, "seed": 11})
+        main(["plan", "--scenario", str(path), "--out", str(tmp_path / f"o{run}"), "--no-viz"])
+        plans.append(json.loads((tmp_path / f"o{run}" / "plan.json").read_text()))
+        trees = json.loads((tmp_path / f"o{run}" / "tree.json").read_text())
+        plans[-1]["attempts"] = [(a["segments"], a["rotation_deg"]) for a in trees["attempts"]]
+    a, b = plans
+    assert a["steps"] == b["steps"] and a["attempts"] == b["attempts"]
+    assert a["provenance"]["seed"] == 11 and a["provenance"]["mode"] == "paper"
+
+
+def test_unreachable_target_reports_best_distance_and_saves_tree(tmp_path, capsys):
+    # 6.25 mm of travel cannot take the wire from the descending aorta to the LCCA.
+    path = _scenario(tmp_path, travel_mm=[6.25], planner={"mode": "guided", "max_explored": 8})
+    out = tmp_path / "out"
+    code = main(["plan", "--scenario", str(path), "--out", str(out), "--no-viz"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "target not reached: best tip distance" in err and "tree.json" in err
+    assert "can be inserted at most 18.8 mm" in err or "at most 18.7 mm" in err
+    tree = json.loads((out / "tree.json").read_text())
+    best = min(n["distance_mm"] for n in tree["nodes"])
+    assert f"{best:.2f} mm" in err
+    plan = read_plan(out / "plan.json")
+    assert plan.result["reached"] is False
+    assert max(s.segments[0] for s in plan.steps) <= 15
+
+
+def test_target_outside_lumen_refused_before_planning(tmp_path, capsys):
+    path = _scenario(tmp_path, target_mm=[200.0, 0.0, 0.0])
+    out = tmp_path / "out"
+    assert main(["plan", "--scenario", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "outside the lumen" in err and "refused before planning" in err
+    assert not out.exists()
+
+
+def test_scenario_with_unknown_key_is_a_clear_error(tmp_path):
+    path = _scenario(tmp_path, planner={"mode": "guided", "max_explord": 5})
+    with pytest.raises(ConfigError, match="max_explord"):
+        load_scenario(path)
+
+
+def test_scenario_with_missing_anatomy_is_a_clear_error(tmp_path):
+    path = tmp_path / "s.yaml"
+    path.write_text("anatomy: nowhere/arch.yaml\ntools: [radifocus_glidewire_035]\n"
+                    "initial_insertion_mm: [12.5]\n")
+    with pytest.raises(ConfigError, match="anatomy file not found"):
+        load_scenario(path)
+    path.write_text("tools: [radifocus_glidewire_035]\ninitial_insertion_mm: [12.5]\n")
+    with pytest.raises(ConfigError, match="missing 'anatomy'"):
+        load_scenario(path)
+
+
+def test_bundled_scenarios_load():
+    for path in sorted((ROOT / "models" / "scenarios").glob("*.yaml")):
+        s = load_scenario(path)
+        assert s.anatomy_path().is_file() or "stEVE" in s.anatomy
+        assert s.segment_length_mm == 1.25
+        assert math.isclose(s.initial_insertion_mm[1] - s.initial_insertion_mm[0], 15.0)
