@@ -142,7 +142,8 @@ def run(args: argparse.Namespace) -> int:
         from drake_cath.planning.robust import plan_robust
         robust_dir = out / "robust"
         outcome = plan_robust(args.scenario, spec, robust_dir / "plan.json",
-                              solver=args.solver, nominal_plan=args.plan)
+                              solver=args.solver, nominal_plan=args.plan,
+                              nominal_rows=documents["this plan"]["rows"])
         documents["robust plan"] = study_plan(args.scenario, outcome.plan_path, robust_dir,
                                               spec, label="robust plan", **common)
         documents["robust plan"]["robust_planning"] = outcome.summary

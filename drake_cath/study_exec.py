@@ -9,7 +9,8 @@ A worker that dies (a segfault, an os._exit, the OOM killer) is reported as the 
 breaks a whole ProcessPoolExecutor, and every point still in flight fails with it; so at
 most `2 × workers` points are in flight, and after a break those points are re-run one at a
 time on a fresh pool: the one that breaks it alone is the crasher, the others get their
-normal result.
+normal result. Workers start with 'spawn' (a fresh interpreter: no forked Drake state, and
+the environment of the moment).
 """
 
 import concurrent.futures as cf
@@ -87,7 +88,7 @@ def run_serial(source: WorldSource, points, on_row: Callable):
 
 
 def run_pool(source: WorldSource, points, workers: int, on_row: Callable,
-             context: str = "forkserver"):
+             context: str = "spawn"):
     ctx = multiprocessing.get_context(context)
     pending = list(points)[::-1]
     suspects: list[GridPoint] = []
@@ -111,8 +112,8 @@ def run_pool(source: WorldSource, points, workers: int, on_row: Callable,
                         in_flight[pool.submit(evaluate, source, point)] = point
                     done, _ = cf.wait(in_flight, return_when=cf.FIRST_COMPLETED)
                     for future in done:
-                        point = in_flight.pop(future)
-                        on_row(point, future.result())
+                        row = future.result()  # raises BrokenProcessPool: point stays a suspect
+                        on_row(in_flight.pop(future), row)
             except BrokenProcessPool:
                 suspects = list(in_flight.values())[::-1]
 

@@ -95,12 +95,10 @@ class PerturbationFrame:
 
 @dataclasses.dataclass
 class RobustSettings:
-    # The perturbations [a_mm, b_mm, alpha_deg] a robust plan must work in (besides the
-    # nominal anatomy). The default: each axis alone at ±5 mm / ±5°, the lower end of the
-    # paper's measured tolerance.
-    samples: list[list[float]] = dataclasses.field(default_factory=lambda: [
-        [-5.0, 0.0, 0.0], [5.0, 0.0, 0.0], [0.0, -5.0, 0.0], [0.0, 5.0, 0.0],
-        [0.0, 0.0, -5.0], [0.0, 0.0, 5.0]])
+    # The perturbations [a_mm, b_mm, alpha_deg] a robust plan must work in, besides the
+    # nominal anatomy. Empty (the default): the first failing one-axis grid point beyond each
+    # end of the nominal plan's tolerance range, i.e. where the nominal plan just fails.
+    samples: list[list[float]] = dataclasses.field(default_factory=list)
     # Explored-configuration budget of the robust planner (each costs 1 + len(samples)
     # solves); null keeps the scenario's.
     max_explored: Optional[int] = None

@@ -8,7 +8,6 @@ at the first failure. The range is null when the nominal point itself fails. `op
 
 import csv
 import json
-import math
 from pathlib import Path
 
 from drake_cath.study_grid import AXES, AXIS_LABELS, PAPER_RANGES
@@ -205,7 +204,3 @@ def summary_table(columns: dict[str, dict], title: str):
 def _count(document, key):
     rows = document["rows"]
     return len(rows) if key == "points" else sum(r["success"] for r in rows)
-
-
-def isfinite(x) -> bool:
-    return x is not None and math.isfinite(x)

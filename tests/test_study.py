@@ -1,0 +1,209 @@
+"""The robustness study against values known in closed form.
+
+The test plan is a real planner run (guided mode) that advances the pre-bent guidewire
+straight up the default arch's descending aorta to a target on its way: the wire never
+touches the wall, so moving the vessels leaves its shape unchanged and only the target
+moves, to c + R(n, α)(t - c) + a ê_a + b ê_b. Every grid point's success and tip error is
+then known exactly, and so is each tolerance range. The lateral offset of the start from
+the aorta's wall (the aorta is a round tube of radius 12.33 mm there) gives which points
+put the introducer outside the lumen.
+"""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drake_cath.cli import main
+from drake_cath.study_grid import AxisRange, GridPoint, GridSpec, grid_points
+
+REPO = Path(__file__).resolve().parents[1]
+ARCH = REPO / "models" / "anatomy" / "arch_type1.yaml"
+START_MM = np.array([26.812, 22.498, -37.087])  # arch_type1.yaml start.point
+AORTA_RADIUS_MM = 12.33  # arch_type1.yaml descending_aorta radius at the start
+TARGET_MM = np.array([24.0, 20.1, -16.2])
+TOLERANCE_MM = 2.0
+
+SCENARIO = f"""name: straight_up
+anatomy: {ARCH}
+tools: [radifocus_glidewire_035, glidecath_5f]
+initial_insertion_mm: [12.5, 12.5]
+target_mm: [{TARGET_MM[0]}, {TARGET_MM[1]}, {TARGET_MM[2]}]
+target_tolerance_mm: {TOLERANCE_MM}
+travel_mm: [20.0, 0.0]
+planner: {{mode: guided, max_explored: 30, step_segments: 1, step_rotation_deg: 30}}
+statics: {{solver: snopt}}
+"""
+
+
+@pytest.fixture(scope="module")
+def planned(tmp_path_factory):
+    from drake_cath.planning.run import plan_scenario
+    from drake_cath.scenario import load_scenario
+    folder = tmp_path_factory.mktemp("study")
+    scenario = folder / "straight_up.yaml"
+    scenario.write_text(SCENARIO)
+    outcome = plan_scenario(load_scenario(scenario))
+    assert outcome.result.reached
+    plan = folder / "plan.json"
+    outcome.plan.write(plan)
+    return scenario, plan, outcome.plan
+
+
+def moved_target_mm(a, b, alpha_deg):
+    """Frame of the bundled arches: ê_a = +x (left), ê_b = +z (superior), n = ê_a × ê_b = -y;
+    rotation about the start point (Rodrigues, written out independently of the module)."""
+    n = np.array([0.0, -1.0, 0.0])
+    t = math.radians(alpha_deg)
+    v = TARGET_MM - START_MM
+    rotated = v * math.cos(t) + np.cross(n, v) * math.sin(t) + n * (n @ v) * (1 - math.cos(t))
+    return START_MM + rotated + np.array([a, 0.0, b])
+
+
+def expected(row, final_tip):
+    d_start = AORTA_RADIUS_MM - abs(row["a_mm"])
+    if d_start < 0.835:  # the 5 Fr catheter's radius (1.67 mm outer diameter)
+        return None
+    return float(np.linalg.norm(final_tip - moved_target_mm(row["a_mm"], row["b_mm"],
+                                                           row["alpha_deg"])))
+
+
+def run_study(scenario, plan, out, *extra):
+    return main(["study", "--scenario", str(scenario), "--plan", str(plan), "--out", str(out),
+                 *extra])
+
+
+def test_grid_default_matches_the_paper_layout():
+    points = grid_points(GridSpec())
+    one_axis = [p for p in points if p.group in ("nominal", "a_mm", "b_mm", "alpha_deg")]
+    assert len(one_axis) == 1 + 3 * 12  # ±15 in 2.5 steps per axis, sharing 0
+    assert sorted({p.a_mm for p in one_axis}) == [-15 + 2.5 * i for i in range(13)]
+    joint = [p for p in points if "+" in p.group]
+    # 7 x 7 per pair at 5-unit steps, less the 13 points on the two one-axis lines.
+    assert len(joint) == 3 * (49 - 13)
+    assert AxisRange(-5, 10, 2.5).values() == [-5, -2.5, 0, 2.5, 5, 7.5, 10]
+
+
+def test_rotation_turns_the_left_side_up():
+    from drake_cath.study_grid import CoronalFrame, PerturbationFrame
+    frame = CoronalFrame.from_spec(PerturbationFrame(), {"start": np.zeros(3)})
+    p = frame.X_AAp(0.0, 0.0, 10.0) @ np.array([0.01, 0.0, 0.0])
+    assert p[2] == pytest.approx(0.01 * math.sin(math.radians(10)), abs=1e-12)
+    assert np.allclose(frame.X_AAp(2.0, -3.0, 0.0).translation(), [0.002, 0.0, -0.003])
+
+
+def test_study_matches_closed_form_and_reproduces_the_plan(planned, tmp_path):
+    scenario, plan_path, plan = planned
+    out = tmp_path / "out"
+    code = run_study(scenario, plan_path, out, "--axis-range", "a_mm=-13:1:0.5",
+                     "--axis-range", "b_mm=-5:2:0.5", "--axis-range", "alpha_deg=-4:4:2",
+                     "--no-joint", "--workers", "2")
+    assert code == 0
+    study = json.loads((out / "study.json").read_text())
+    rows = study["rows"]
+    nominal = next(r for r in rows if r["group"] == "nominal")
+    # The a = b = α = 0 replay reproduces the plan's own tips (issue 6, item 2).
+    plan_tips = np.array([s.tip_mm for s in plan.steps])
+    assert np.abs(np.array(nominal["tips_mm"]) - plan_tips).max() <= 0.1
+    final_tip = plan_tips[-1]
+    for row in rows:
+        error = expected(row, final_tip)
+        if error is None:
+            assert row["failure"].startswith("start outside lumen"), row
+            assert row["steps_run"] == 0
+            continue
+        assert row["tip_error_mm"] == pytest.approx(error, abs=1e-3), row
+        assert row["success"] == (error < TOLERANCE_MM), row
+        if not row["success"]:
+            assert row["failure"].startswith("stalled"), row
+    # The contiguous successes around 0 in closed form.
+    for axis, values in (("a_mm", np.arange(-13, 1.01, 0.5)), ("b_mm", np.arange(-5, 2.01, 0.5)),
+                         ("alpha_deg", np.arange(-4, 4.01, 2))):
+        ok = {}
+        for v in values:
+            row = {"a_mm": 0.0, "b_mm": 0.0, "alpha_deg": 0.0, axis: float(v)}
+            e = expected(row, final_tip)
+            ok[round(float(v), 6)] = e is not None and e < TOLERANCE_MM
+        keys = sorted(ok)
+        i = j = keys.index(0.0)
+        while i > 0 and ok[keys[i - 1]]:
+            i -= 1
+        while j + 1 < len(keys) and ok[keys[j + 1]]:
+            j += 1
+        assert study["tolerance_ranges"][axis] == [keys[i], keys[j]], axis
+    csv_lines = (out / "study.csv").read_text().splitlines()
+    assert len(csv_lines) == len(rows) + 1
+    assert (out / "study_axes.png").stat().st_size > 10_000
+
+
+def test_start_outside_lumen_points_are_reported_not_solved(planned, tmp_path):
+    scenario, plan_path, _ = planned
+    out = tmp_path / "out"
+    assert run_study(scenario, plan_path, out, "--axis-range", "a_mm=-12.5:12.5:12.5",
+                     "--no-joint", "--workers", "1") == 0
+    rows = {r["a_mm"]: r for r in json.loads((out / "study.json").read_text())["rows"]}
+    for a in (-12.5, 12.5):
+        assert rows[a]["failure"].startswith("start outside lumen")
+        # The wall is |a| - 12.33 mm past the fixed introducer.
+        d = float(rows[a]["failure"].split(" is ")[1].split(" mm")[0])
+        assert d == pytest.approx(AORTA_RADIUS_MM - 12.5, abs=0.05)
+    assert rows[0.0]["success"]
+
+
+def test_plan_from_another_anatomy_is_refused(planned, tmp_path, capsys):
+    scenario, plan_path, _ = planned
+    other = json.loads(plan_path.read_text())
+    type2 = REPO / "models" / "anatomy" / "arch_type2.yaml"
+    other["anatomy"]["sha256"] = next(line.split(": ")[1] for line in
+                                      type2.read_text().splitlines()
+                                      if line.startswith("sha256:"))
+    other["anatomy"]["name"] = "arch_type2"
+    bad = tmp_path / "other_plan.json"
+    bad.write_text(json.dumps(other))
+    assert run_study(scenario, bad, tmp_path / "out", "--axis-range", "a_mm=0:0:1",
+                     "--no-joint") == 2
+    err = capsys.readouterr().err
+    assert "arch_type2" in err and "sha256" in err and "Traceback" not in err
+    assert not (tmp_path / "out" / "study.json").exists()
+
+
+def test_bad_grid_is_refused(planned, tmp_path, capsys):
+    scenario, plan_path, _ = planned
+    assert run_study(scenario, plan_path, tmp_path / "out", "--axis-range", "c_mm=0:1:1") == 2
+    assert "unknown axis 'c_mm'" in capsys.readouterr().err
+
+
+def test_worker_crash_is_reported_for_its_point(planned, tmp_path, monkeypatch):
+    from drake_cath import study_exec
+    scenario, plan_path, plan = planned
+    monkeypatch.setenv(study_exec.CRASH_ENV, "0,-1,0")
+    out = tmp_path / "out"
+    assert run_study(scenario, plan_path, out, "--axis-range", "b_mm=-2:1:1", "--no-joint",
+                     "--workers", "2") == 0
+    rows = {r["b_mm"]: r for r in json.loads((out / "study.json").read_text())["rows"]}
+    assert rows[-1.0]["failure"].startswith("worker crashed")
+    final_tip = np.array(plan.steps[-1].tip_mm)
+    for b in (-2.0, 0.0, 1.0):  # the other points ran normally, on a fresh pool if need be
+        e = expected(rows[b], final_tip)
+        assert rows[b]["tip_error_mm"] == pytest.approx(e, abs=1e-3)
+
+
+def test_robust_plan_works_where_the_nominal_fails(planned, tmp_path):
+    """Robust mode against b = +1 mm: the nominal plan's tip stops 1.83 mm below the target
+    (the first step within ε), so it fails there; the robust plan must work at b = 0 and +1."""
+    from drake_cath import study_exec
+    from drake_cath.planning.robust import plan_robust
+    from drake_cath.study_replay import replay_point
+    scenario, plan_path, _ = planned
+    spec = GridSpec()
+    spec.robust.samples = [[0.0, 1.0, 0.0]]
+    outcome = plan_robust(scenario, spec, tmp_path / "robust.json")
+    assert outcome.reached and outcome.summary["samples"] == ["(a=0 mm, b=1 mm, α=0°)"]
+    shifted = GridPoint(0.0, 1.0, 0.0, "b_mm")
+    for path, works in ((plan_path, False), (outcome.plan_path, True)):
+        world = study_exec._world(study_exec.WorldSource(str(scenario), str(path),
+                                                         spec.frame))
+        assert replay_point(world, shifted)["success"] is works
+        assert replay_point(world, GridPoint(0.0, 0.0, 0.0, "nominal"))["success"]
