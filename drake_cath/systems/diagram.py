@@ -85,9 +85,11 @@ def build_diagram(plan_or_schedule: Plan | Schedule, statics: TelescopingStatics
 
     tool_visualizer = meshcat_visualizer = None
     if meshcat is not None:
+        # Drake handles a publish at time t before the updates at t, so a publish at the step
+        # boundary would draw the previous step's shape: publish in the middle of each step.
         tool_visualizer = builder.AddNamedSystem("tool_visualizer", ToolVisualizer(
             meshcat, statics.tools, statics.l, shape.num_nodes, step_duration_s,
-            rgba=tool_rgba))
+            publish_offset_s=0.5 * step_duration_s, rgba=tool_rgba))
         for name in ("node_positions_W_m", "tool_segments"):
             builder.Connect(shape.GetOutputPort(name), tool_visualizer.GetInputPort(name))
         params = MeshcatVisualizerParams()

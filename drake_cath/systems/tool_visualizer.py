@@ -35,8 +35,8 @@ def segment_pose(p_start, p_end) -> RigidTransform:
 
 class ToolVisualizer(LeafSystem):
     def __init__(self, meshcat: Meshcat, tools: Sequence[ToolSpec], segment_length_m: float,
-                 num_nodes: int, publish_period_s: float, prefix: str = "tools",
-                 rgba: Sequence[Sequence[float]] | None = None):
+                 num_nodes: int, publish_period_s: float, publish_offset_s: float = 0.0,
+                 prefix: str = "tools", rgba: Sequence[Sequence[float]] | None = None):
         super().__init__()
         self._meshcat = meshcat
         self._prefix = prefix
@@ -46,7 +46,7 @@ class ToolVisualizer(LeafSystem):
                                                                 3 * self.num_nodes)
         self._segments_port = self.DeclareVectorInputPort("tool_segments", len(tools))
         self.DeclareInitializationPublishEvent(self._publish)
-        self.DeclarePeriodicPublishEvent(publish_period_s, 0.0, self._publish)
+        self.DeclarePeriodicPublishEvent(publish_period_s, publish_offset_s, self._publish)
         self.DeclareForcedPublishEvent(self._publish)
         colours = list(rgba) if rgba is not None else DEFAULT_TOOL_RGBA
         for j, tool in enumerate(tools):
