@@ -86,9 +86,11 @@ def _write_views(outcome, out: Path, notes: list) -> list:
     else:
         notes.append("replay.html not written: drake_cath.viz.replay is not built yet")
     if figures is not None and hasattr(figures, "plot_plan"):
+        last = outcome.result.path()[-1]
+        shape_W = last.result.p_W[: max(last.segments) + 1]
         written.append(figures.plot_plan(outcome.plan, outcome.anatomy,
                                          planning_run.explored_tips_mm(outcome.result),
-                                         out / "plan.png"))
+                                         out / "plan.png", final_shape_W_m=shape_W))
     else:
         notes.append("plan.png not written: drake_cath.viz.figures is not built yet")
     return written

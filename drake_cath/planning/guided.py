@@ -11,7 +11,9 @@ same, guided by the in-lumen geodesic distance g, which the anatomy alone define
 - Priority h = g(leading tip) + ½·lag: the leading tip (of whichever tool is inserted
   furthest) opens the route, and the innermost tool, `lag` behind it along the tools, must
   still follow. The ½ makes advancing the set together best, a leading catheter alone next
-  and the wire alone last while it is inside the catheter; with one tool h = g(tip).
+  and the wire alone last while it is inside the catheter. h is never more than g(tip) of
+  the innermost tool itself (near the goal a catheter may lead past the target); with one
+  tool h = g(tip).
 - Primitives, tried lazily one solve at a time in the order a clinician would: advance the
   actuated tools together (a leading catheter keeps its lead), advance each alone
   (innermost first), rotate the leading pre-bent tool by ±Δθ, retract each. Rotating a tool
@@ -56,11 +58,14 @@ class GuidedSearch(Planner):
         return int(np.argmax(node.segments))  # ties: the innermost
 
     def heuristic(self, node: Node) -> float:
+        def g(p_W):
+            d = float(self.geodesic(p_W[None])[0])
+            return d if math.isfinite(d) else 1e3 + float(np.linalg.norm(p_W -
+                                                                          self.task.p_W_target))
         lead = max(node.segments)
-        g = float(self.geodesic(node.result.p_W[lead][None])[0])
-        if not math.isfinite(g):
-            g = 1e3 + float(np.linalg.norm(node.result.p_W[lead] - self.task.p_W_target))
-        return g + LAG_WEIGHT * (lead - node.segments[0]) * self.statics.l
+        following = g(node.result.p_W[lead]) + LAG_WEIGHT * (lead - node.segments[0]) * \
+            self.statics.l
+        return min(g(node.tip_W), following) if lead > node.segments[0] else following
 
     def primitives(self, node: Node):
         """(configuration, is_rotation) reachable by one primitive, in the order tried."""

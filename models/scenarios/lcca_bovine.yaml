@@ -21,7 +21,7 @@ initial_rotation_deg: [0.0, 0.0]
 planner:
   mode: guided
   max_explored: 100
-  time_budget_s: 900
+  time_budget_s: 1800
   seed: 0
   # null: derived from ε and the tip shape (ΔM·l <= 2ε; Δθ sweeps the tip by ~ε).
   step_segments: null
