@@ -111,7 +111,7 @@ def chain(gamma, l, R0):
         coef[s] = k
         a, b, da, db = k[1], k[2], k[3], k[5]
         W = _skew(w)
-        W2 = W @ W
+        W2 = _mm(W, W)
         E = I3 + k[0] * W + a * W2
         Jl[s] = I3 + a * W + b * W2
         cross_e3 = np.array([w[1], -w[0], 0.0])
@@ -128,11 +128,11 @@ def chain(gamma, l, R0):
             for j in range(3):
                 Ds[i, j] += 2.0 * (cross_e3[i] * da + double[i] * db) * w[j]
         D[s] = Ds
-        p[s + 1] = p[s] + l * (R[s] @ chord)
-        R[s + 1] = R[s] @ E
-        B[s] = R[s] @ Jl[s]
+        p[s + 1] = p[s] + l * _mv(R[s], chord)
+        R[s + 1] = _mm(R[s], E)
+        B[s] = _mm(R[s], Jl[s])
     for s in range(M):
-        G[s] = l * (R[s] @ D[s]) + _skew(p[s + 1]) @ B[s]
+        G[s] = l * _mm(R[s], D[s]) + _mm(_skew(p[s + 1]), B[s])
     return p, R, D, Jl, B, G, coef
 
 
@@ -146,7 +146,7 @@ def force_gradient(p, B, G, w):
     for s in range(M - 1, -1, -1):
         Wsum += w[s + 1]
         Msum += _cross(p[s + 1], w[s + 1])
-        g[s] = G[s].T @ Wsum + B[s].T @ Msum
+        g[s] = _mtv(G[s], Wsum) + _mtv(B[s], Msum)
     return g
 
 
@@ -214,14 +214,49 @@ def _left_jacobian_transpose_derivative(w, k, u):
 
 
 @njit(cache=True)
+def _mm(A, B):
+    C = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            C[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+    return C
+
+
+@njit(cache=True)
+def _mtm(A, B):
+    """Aᵀ B."""
+    C = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            C[i, j] = A[0, i] * B[0, j] + A[1, i] * B[1, j] + A[2, i] * B[2, j]
+    return C
+
+
+@njit(cache=True)
+def _mv(A, v):
+    return np.array([A[0, 0] * v[0] + A[0, 1] * v[1] + A[0, 2] * v[2],
+                     A[1, 0] * v[0] + A[1, 1] * v[1] + A[1, 2] * v[2],
+                     A[2, 0] * v[0] + A[2, 1] * v[1] + A[2, 2] * v[2]])
+
+
+@njit(cache=True)
+def _mtv(A, v):
+    """Aᵀ v."""
+    return np.array([A[0, 0] * v[0] + A[1, 0] * v[1] + A[2, 0] * v[2],
+                     A[0, 1] * v[0] + A[1, 1] * v[1] + A[2, 1] * v[2],
+                     A[0, 2] * v[0] + A[1, 2] * v[1] + A[2, 2] * v[2]])
+
+
+@njit(cache=True)
 def force_hessian(gamma, l, p, R, D, Jl, B, coef, w):
     """∇²_γ Σ_k w_k·p_k at fixed w (3M, 3M), by suffix sums (see the module docstring)."""
     M = B.shape[0]
-    H = np.zeros((3 * M, 3 * M))
+    H = np.empty((3 * M, 3 * M))
     P = np.empty((M, 3, 3))
     Wsum = np.zeros(3)
     Msum = np.zeros(3)
     S = np.zeros((3, 3))
+    N = np.empty((3, 3))
     trace = 0.0
     for s in range(M - 1, -1, -1):
         wk, pk = w[s + 1], p[s + 1]
@@ -232,42 +267,45 @@ def force_hessian(gamma, l, p, R, D, Jl, B, coef, w):
                 S[i, j] += wk[i] * pk[j]
         trace += wk[0] * pk[0] + wk[1] * pk[1] + wk[2] * pk[2]
         # N = Σ (w rᵀ - (r·w) I), r = p_k - p_{s+1}
-        N = S - np.outer(Wsum, pk)
         diag = trace - (Wsum[0] * pk[0] + Wsum[1] * pk[1] + Wsum[2] * pk[2])
         for i in range(3):
+            for j in range(3):
+                N[i, j] = S[i, j] - Wsum[i] * pk[j]
             N[i, i] -= diag
-        Rt = R[s].T
-        v = Rt @ Wsum
-        u = Rt @ (Msum - _cross(pk, Wsum))
-        JRt = Jl[s].T @ Rt
-        P[s] = l * (D[s].T @ Rt) @ _skew(Wsum) + JRt @ N
+        Rs = R[s]
+        v = _mtv(Rs, Wsum)
+        u = _mtv(Rs, Msum - _cross(pk, Wsum))
+        JRt = _mm(Jl[s].T, Rs.T)  # J_sᵀ R_sᵀ
+        DRt = _mm(D[s].T, Rs.T)
+        P[s] = l * _mm(DRt, _skew(Wsum)) + _mm(JRt, N)
         Hss = (l * _chord_hessian(gamma[s], coef[s], v)
                + _left_jacobian_transpose_derivative(gamma[s], coef[s], u)
-               + JRt @ N.T @ B[s])
+               + _mm(_mm(JRt, N.T), B[s]))
         for i in range(3):
             for j in range(3):
                 H[3 * s + i, 3 * s + j] = Hss[i, j]
     for s in range(M):
         for t in range(s):
-            blk = P[s] @ B[t]
             for i in range(3):
+                a0, a1, a2 = P[s, i, 0], P[s, i, 1], P[s, i, 2]
                 for j in range(3):
-                    H[3 * s + i, 3 * t + j] = blk[i, j]
-                    H[3 * t + j, 3 * s + i] = blk[i, j]
+                    h = a0 * B[t, 0, j] + a1 * B[t, 1, j] + a2 * B[t, 2, j]
+                    H[3 * s + i, 3 * t + j] = h
+                    H[3 * t + j, 3 * s + i] = h
     return H
 
 
 @njit(cache=True)
-def add_wall_curvature(H, p, B, G, nodes, hessians, weights):
-    """H += Σ_i weights_i J_kᵀ hessians_i J_k, J_k = ∂p_k/∂γ for k = nodes_i (in place)."""
+def node_jacobians(p, B, G, nodes):
+    """∂p_k/∂γ for the listed nodes, stacked (3n, 3M)."""
+    M = B.shape[0]
+    J = np.zeros((3 * len(nodes), 3 * M))
     for i in range(len(nodes)):
         k = nodes[i]
-        Jk = np.zeros((3, 3 * k))
         Pk = _skew(p[k])
         for s in range(k):
-            blk = G[s] - Pk @ B[s]
+            blk = G[s] - _mm(Pk, B[s])
             for a in range(3):
                 for j in range(3):
-                    Jk[a, 3 * s + j] = blk[a, j]
-        T = hessians[i] @ Jk
-        H[:3 * k, :3 * k] += weights[i] * (Jk.T @ T)
+                    J[3 * i + a, 3 * s + j] = blk[a, j]
+    return J

@@ -112,6 +112,7 @@ class SqpSolver:
         self.x_rest = problem.gamma_rest.ravel()
         self.F = problem.node_force_W
         self.radius = problem.node_radius[1:]
+        self.trace: list[tuple] = []  # per iteration: (f, violation, step, alpha, shift, active)
 
     # ---- the QP ------------------------------------------------------------------------
 
@@ -125,22 +126,38 @@ class SqpSolver:
                              pt.coef, w)
         H[np.diag_indices_from(H)] += self.scale * self.Q
         if len(active):
+            # - Σ (λ_k/l) J_kᵀ ∇²d_k J_k over the walls in contact, as one product.
             hessians = self.lumen.signed_distance_hessian(pt.p_W[active + 1])
-            fk.add_wall_curvature(H, pt.p, pt.B, pt.G, active + 1, hessians,
-                                  -lam[active] / self.l)
+            J = fk.node_jacobians(pt.p, pt.B, pt.G, active + 1)
+            weighted = hessians * (-lam[active] / self.l)[:, None, None]
+            T = np.einsum("kij,kjb->kib", weighted, J.reshape(len(active), 3, -1))
+            H += J.T @ T.reshape(J.shape)
         return H
 
-    @staticmethod
-    def _factor(H):
-        L, info = dpotrf(H, lower=1, clean=1, overwrite_a=0)
+    def _factor(self, H, pt: _Point, lam: np.ndarray):
+        """Cholesky of H, made positive definite if it is not. First by ρ A_aᵀA_a on the
+        active walls: a constrained equilibrium is a minimum on the wall, not across it, so
+        H itself can be indefinite along the wall normals (the field's facet-scale curvature
+        times a large contact force), and this term leaves the QP step unchanged while the
+        active set holds. Then, far from any equilibrium, by a diagonal shift."""
+        L, info = dpotrf(H, lower=1, clean=1)
         if info == 0:
             return L, 0.0
-        # Indefinite (far from a stable equilibrium): shift until positive definite.
+        active = np.flatnonzero(lam > 0)
+        if len(active):
+            A = pt.jacobian(active, self.l)
+            AtA = A.T @ A
+            rho = 1.0 / max(1.0, float(np.max(np.diag(AtA))))
+            for _ in range(8):
+                L, info = dpotrf(H + rho * AtA, lower=1, clean=1)
+                if info == 0:
+                    return L, rho
+                rho *= 10.0
         tau = 1e-6 * np.max(np.abs(np.diag(H)))
         for _ in range(40):
             L, info = dpotrf(H + tau * np.eye(len(H)), lower=1, clean=1)
             if info == 0:
-                return L, tau
+                return L, -tau
             tau *= 10.0
         raise FloatingPointError("the Lagrangian Hessian could not be made positive definite")
 
@@ -182,7 +199,7 @@ class SqpSolver:
             return FastOutcome(pt.x, lam, False, "non-finite start", 0)
         for it in range(1, opts.max_iterations + 1):
             H = self._hessian(pt, lam)
-            L, _ = self._factor(H)
+            L, shift = self._factor(H, pt, lam)
             p, lam_qp, Y, rows, Gd = self._solve_qp(pt, L, lam)
             if not np.all(np.isfinite(p)) or not np.all(np.isfinite(lam_qp)):
                 return FastOutcome(pt.x, lam, False, "QP breakdown (non-finite step)", it)
@@ -205,6 +222,7 @@ class SqpSolver:
                 new = _Point(self, pt.x + alpha * p)
                 accepted = new.finite and new.merit(nu) <= phi0 + ARMIJO * alpha * slope
             lam = lam + alpha * (lam_qp - lam) if alpha < 1.0 else lam_qp
+            self.trace.append((pt.f, pt.violation, step, alpha, shift, int(np.sum(lam_qp > 0))))
             pt = new
             if alpha == 1.0 and step <= opts.step_tolerance_rad:
                 self.final = pt

@@ -237,7 +237,8 @@ class TelescopingStatics:
         x = np.asarray(x, float)
         chain = self.chain(x)
         if self.has_walls:
-            clearance, _ = self.wall_clearance(problem, chain)
+            d, _ = self.lumen.signed_distance(chain.p_W[1:])  # no Jacobian needed here
+            clearance = d - problem.node_radius[1:]
         else:
             clearance = np.full(problem.num_segments, np.inf)
         violation = float(max(0.0, -np.min(clearance)))

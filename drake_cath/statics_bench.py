@@ -1,66 +1,165 @@
-"""`drake-cath bench statics`: median ms per equilibrium solve in the torus tube.
+"""`drake-cath bench statics`: SNOPT vs the fast path (and IPOPT in the torus), per solve.
 
-For M = 40 and 80: a cold solve (from the rest shape) and a quasi-static insertion (one
-segment per step, each warm-started from the last), per solver, in one run. SNOPT is the
-baseline: `ratio` = snopt_ms / <solver>_ms, so > 1 means faster than SNOPT.
+Two lumens: the torus tube of the statics issue (centreline radius 40 mm, lumen radius
+12 mm, pre-bend toward the inside of the curve) and the default arch
+(models/anatomy/arch_type1.yaml, the guidewire from the anatomy's start pose). In each:
+
+- cold: a solve at M = 40 and 80 from the rest shape (median of `--repeats` runs);
+- warm insertion: the quasi-static insertion M = 40 -> 80, one segment per step, each
+  solver warm-started from its own previous shape; the row for M is the median over the
+  INSERTION_WINDOW steps ending at M (M = 40: the first steps of the sequence);
+- warm rotation: 5° per step from the inserted shape at M (ROTATION_STEPS[M] steps), the
+  median per step.
+
+Both sequences start from the same shape at M = 39 (a quasi-static insertion from M = 1
+with the fast path, given as a bare γ). Every step of both sequences is also compared:
+energy, node positions, wall violation and contact set (`agreement`). SNOPT is the
+baseline: `ratio` = snopt_ms / fast_ms (> 1: the fast path is faster).
 """
 
+import math
 import statistics
 import time
+from pathlib import Path
+
+import numpy as np
 
 from drake_cath.errors import DrakeCathError
+from drake_cath.statics import TelescopingStatics
 from drake_cath.validation import torus_tube_case
 
 SEGMENT_COUNTS = (40, 80)
-INSERTION_STEPS = 10
-SOLVERS = ("snopt", "ipopt")
+INSERTION_WINDOW = 10
+ROTATION_STEP_RAD = math.radians(5.0)
+ROTATION_STEPS = {40: 6, 80: 18}
+IPOPT_INSERTION_STEPS = 3  # IPOPT is an order of magnitude slower: a short look only
+DEFAULT_ARCH = Path(__file__).resolve().parents[1] / "models" / "anatomy" / "arch_type1.yaml"
+GUIDEWIRE = "radifocus_glidewire_035"
 
 
-def _timed(fn):
+def torus_case(solver: str):
+    return torus_tube_case(solver)
+
+
+def arch_case(solver: str):
+    from drake_cath.anatomy.anatomy import load_anatomy
+    from drake_cath.tools import load_tool
+    anatomy = load_anatomy(DEFAULT_ARCH)
+    statics = TelescopingStatics([load_tool(GUIDEWIRE)], 1.25e-3, anatomy.p_WB, anatomy.R_WB,
+                                 anatomy.lumen, solver=solver)
+    return statics, 0.0
+
+
+CASES = {"torus": torus_case, "arch": arch_case}
+
+
+def _timed_solve(statics, M, theta, warm_start=None):
     start = time.perf_counter()
-    result = fn()
+    result = statics.solve([M], [theta], warm_start=warm_start)
+    ms = 1e3 * (time.perf_counter() - start)
     if not result.success:
-        raise DrakeCathError(f"benchmark solve failed: {result.status}")
-    return result, 1e3 * (time.perf_counter() - start)
+        raise DrakeCathError(f"benchmark solve failed ({statics.solver_name}, M={M}, "
+                             f"θ={math.degrees(theta):.1f}°): {result.status}")
+    return result, ms
 
 
-def measure(solver: str, M: int, repeats: int, approach) -> dict:
-    statics, theta = torus_tube_case(solver)
-    cold = [_timed(lambda: statics.solve([M], [theta]))[1] for _ in range(repeats)]
-    steps = []
-    result = approach
-    for m in range(M - INSERTION_STEPS + 1, M + 1):
-        result, ms = _timed(lambda: statics.solve([m], [theta], warm_start=result))
-        steps.append(ms)
-    return {"cold_ms": statistics.median(cold), "insertion_step_ms": statistics.median(steps),
-            "energy_J": result.energy_J, "contacts": int(len(result.contact_nodes))}
+def run_sequence(statics, configurations, start):
+    """[(result, ms)] along [(M, θ)], each step warm-started from the last."""
+    out, previous = [], start
+    for M, theta in configurations:
+        previous, ms = _timed_solve(statics, M, theta, previous)
+        out.append((previous, ms))
+    return out
 
 
-def approach_shapes():
-    """The quasi-static SNOPT shape INSERTION_STEPS short of each M, shared by all solvers."""
-    statics, theta = torus_tube_case("snopt")
-    shapes, result = {}, None
-    for m in range(1, max(SEGMENT_COUNTS) + 1):
-        result = statics.solve([m], [theta], warm_start=result)
-        if m + INSERTION_STEPS in SEGMENT_COUNTS:
-            shapes[m + INSERTION_STEPS] = result
-    return shapes
+def compare_sequences(reference, candidate) -> dict:
+    """Worst differences between two sequences of results, step by step."""
+    energy, nodes, violation, mismatched = 0.0, 0.0, 0.0, []
+    for (a, _), (b, _) in zip(reference, candidate):
+        energy = max(energy, abs(a.energy_J - b.energy_J) / max(abs(a.energy_J), 1e-300))
+        nodes = max(nodes, float(np.max(np.abs(a.p_W - b.p_W))))
+        violation = max(violation, a.max_violation_m, b.max_violation_m)
+        if set(a.contact_nodes.tolist()) != set(b.contact_nodes.tolist()):
+            mismatched.append(int(a.segments[0]))
+    return {"steps": len(reference), "max_energy_rel": energy, "max_node_mm": 1e3 * nodes,
+            "max_violation_m": violation, "contact_set_mismatches": len(mismatched),
+            "fallbacks": sum(r.solver != "fast" for r, _ in candidate),
+            "contacts_range": [min(len(r.contact_nodes) for r, _ in reference),
+                               max(len(r.contact_nodes) for r, _ in reference)]}
+
+
+def approach_shape(case: str, M: int) -> np.ndarray:
+    """γ of the quasi-static insertion from M = 1 to M (fast path)."""
+    statics, theta = CASES[case]("fast")
+    result = None
+    for m in range(1, M + 1):
+        result, _ = _timed_solve(statics, m, theta, result)
+    return result.gamma.copy()
+
+
+def _row(snopt_ms, fast_ms, contacts, **extra) -> dict:
+    row = {"snopt_ms": snopt_ms, "fast_ms": fast_ms, "ratio": snopt_ms / fast_ms,
+           "contacts": contacts}
+    row.update(extra)
+    return row
+
+
+def bench_case(case: str, repeats: int) -> tuple[dict, dict]:
+    rows, agreement = {}, {}
+    start = approach_shape(case, SEGMENT_COUNTS[0] - 1)
+    solvers = {name: CASES[case](name) for name in ("snopt", "fast")}
+    theta0 = solvers["snopt"][1]
+    insertion = [(m, theta0) for m in range(SEGMENT_COUNTS[0], SEGMENT_COUNTS[-1] + 1)]
+    runs = {name: run_sequence(s, insertion, start) for name, (s, _) in solvers.items()}
+    agreement["insertion"] = compare_sequences(runs["snopt"], runs["fast"])
+    rotation_runs = {}
+    for M in SEGMENT_COUNTS:
+        index = M - SEGMENT_COUNTS[0]
+        rotation = [(M, theta0 + k * ROTATION_STEP_RAD) for k in range(1, ROTATION_STEPS[M] + 1)]
+        rotation_runs[M] = {name: run_sequence(s, rotation, runs[name][index][0])
+                            for name, (s, _) in solvers.items()}
+        agreement[f"rotation_M{M}"] = compare_sequences(rotation_runs[M]["snopt"],
+                                                        rotation_runs[M]["fast"])
+    for M in SEGMENT_COUNTS:
+        cold = {name: [] for name in solvers}
+        results = {}
+        for name, (s, theta) in solvers.items():
+            for _ in range(repeats):
+                results[name], ms = _timed_solve(s, M, theta)
+                cold[name].append(ms)
+        rows[f"{case}_M{M}_cold"] = _row(
+            statistics.median(cold["snopt"]), statistics.median(cold["fast"]),
+            len(results["fast"].contact_nodes),
+            energy_rel_diff=abs(results["fast"].energy_J - results["snopt"].energy_J)
+            / abs(results["snopt"].energy_J))
+        index = M - SEGMENT_COUNTS[0]
+        window = slice(max(0, index - INSERTION_WINDOW + 1), index + 1) if index else \
+            slice(0, INSERTION_WINDOW)
+        rows[f"{case}_M{M}_warm_insertion"] = _row(
+            statistics.median(ms for _, ms in runs["snopt"][window]),
+            statistics.median(ms for _, ms in runs["fast"][window]),
+            len(runs["fast"][index][0].contact_nodes))
+        rows[f"{case}_M{M}_warm_rotation"] = _row(
+            statistics.median(ms for _, ms in rotation_runs[M]["snopt"]),
+            statistics.median(ms for _, ms in rotation_runs[M]["fast"]),
+            max(len(r.contact_nodes) for r, _ in rotation_runs[M]["fast"]))
+        if case == "torus":
+            ipopt, theta = torus_case("ipopt")
+            rows[f"{case}_M{M}_cold"]["ipopt_ms"] = _timed_solve(ipopt, M, theta)[1]
+            steps = run_sequence(ipopt, insertion[index + 1 - IPOPT_INSERTION_STEPS:index + 1]
+                                 if index else insertion[:IPOPT_INSERTION_STEPS],
+                                 runs["snopt"][index - IPOPT_INSERTION_STEPS][0]
+                                 if index else start)
+            rows[f"{case}_M{M}_warm_insertion"]["ipopt_ms"] = statistics.median(
+                ms for _, ms in steps)
+    return rows, agreement
 
 
 def run(args) -> dict:
     repeats = max(1, getattr(args, "repeats", 5))
-    shapes = approach_shapes()
-    report = {}
-    for M in SEGMENT_COUNTS:
-        rows = {}
-        for solver in SOLVERS:
-            # IPOPT is an order of magnitude slower here; a single cold run keeps the bench short.
-            rows[solver] = measure(solver, M, repeats if solver == "snopt" else 1, shapes[M])
-        base = rows["snopt"]
-        for kind in ("cold_ms", "insertion_step_ms"):
-            entry = {f"{s}_ms": rows[s][kind] for s in SOLVERS}
-            entry.update({f"ratio_{s}": base[kind] / rows[s][kind] for s in SOLVERS[1:]})
-            entry["ratio"] = entry[f"ratio_{SOLVERS[1]}"]
-            report[f"torus_M{M}_{kind.removesuffix('_ms')}"] = entry
-        report[f"torus_M{M}_energy_J"] = {s: rows[s]["energy_J"] for s in SOLVERS}
+    report, agreement = {}, {}
+    for case in CASES:
+        rows, agreement[case] = bench_case(case, repeats)
+        report.update(rows)
+    report["agreement"] = agreement
     return report
