@@ -35,15 +35,20 @@ def test_pushed_wire_rests_on_the_wall_in_several_places(snopt_contact):
     assert np.all(gaps <= statics.l * (1 + 1e-12)) and np.all(gaps > 0.99 * statics.l)
 
 
-def test_ipopt_finds_the_same_equilibrium(snopt_contact):
-    """IPOPT, started from a perturbed copy of SNOPT's shape, returns to the same energy."""
-    _, theta, reference = snopt_contact
-    ipopt, _ = torus_tube_case("ipopt")
-    start = reference.gamma + np.random.default_rng(0).normal(scale=2e-3, size=reference.gamma.shape)
-    result = ipopt.solve([M_CONTACT], [theta], warm_start=start)
-    assert result.success, result.status
-    assert abs(result.energy_J - reference.energy_J) <= 1e-6 * abs(reference.energy_J)
-    assert result.max_violation_m <= 1e-6
+def test_ipopt_and_snopt_agree_in_contact():
+    """Both solvers, cold from the rest shape, reach the same equilibrium against the wall.
+    (At longer insertions the tube has several equilibria and cold solves may pick different
+    ones; IPOPT is also far slower there, so the comparison uses M = 40.)"""
+    results = {}
+    for solver in ("snopt", "ipopt"):
+        statics, theta = torus_tube_case(solver)
+        results[solver] = statics.solve([40], [theta])
+        assert results[solver].success, results[solver].status
+        assert results[solver].max_violation_m <= 1e-6
+        assert len(results[solver].contact_nodes) >= 1
+    snopt, ipopt = results["snopt"], results["ipopt"]
+    assert abs(ipopt.energy_J - snopt.energy_J) <= 1e-6 * abs(snopt.energy_J)
+    assert np.abs(ipopt.p_W - snopt.p_W).max() <= 1e-6
 
 
 def test_quasi_static_insertion_is_warm_started_and_contacts_the_wall():
