@@ -99,12 +99,14 @@ def _progress(quiet: bool):
 
 def study_plan(scenario_path, plan_path, out: Path, spec: GridSpec, *, workers=1,
                backend="local", address=None, solver=None, label="nominal plan",
-               quiet=False) -> dict:
+               quiet=False, default_frame=False) -> dict:
     """Studies one plan on the grid; writes DIR/study.json, .csv and figures."""
     from drake_cath import study_exec, study_report
     source = study_exec.WorldSource(str(Path(scenario_path).resolve()),
                                     str(Path(plan_path).resolve()), spec.frame, solver)
     world = study_exec._world(source)  # loads and checks in this process: refusals come here
+    if default_frame:
+        check_default_frame(world)
     points = grid_points(spec)
     start = time.perf_counter()
     rows = execute(source, points, workers=workers, backend=backend, address=address,
@@ -126,6 +128,21 @@ def study_plan(scenario_path, plan_path, out: Path, spec: GridSpec, *, workers=1
     return document
 
 
+def check_default_frame(world):
+    """The default frame assumes LPS axes (z superior). An anatomy whose insertion, up the
+    descending aorta, is far from +z is in another frame: refuse rather than study nonsense."""
+    import numpy as np
+    direction = np.asarray(world.anatomy.spec.start.direction, float)
+    cosine = direction @ world.frame.e_b / np.linalg.norm(direction)
+    if cosine < 0.5:
+        raise ConfigError(
+            f"anatomy '{world.anatomy.spec.name}': its insertion direction "
+            f"{direction.round(3).tolist()} is {np.degrees(np.arccos(cosine)):.0f}° from the "
+            f"default study frame's superior axis (+z, the LPS axes of the bundled arches), so "
+            f"its frame differs; give the coronal axes in a grid file (--grid, see "
+            f"models/studies/steve_grid.yaml for the stEVE tree).")
+
+
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
     from drake_cath import study_report
@@ -136,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--address is for --backend ray; add --backend ray or drop it.")
     out = Path(args.out)
     common = dict(workers=args.workers, backend=args.backend, address=args.address,
-                  solver=args.solver)
+                  solver=args.solver, default_frame=args.grid is None)
     documents = {"this plan": study_plan(args.scenario, args.plan, out, spec, **common)}
     if args.robust:
         from drake_cath.planning.robust import plan_robust
