@@ -53,7 +53,10 @@ def test_plan_reaches_writes_plan_and_replays_from_v0(tmp_path, straight_target_
     path = _scenario(tmp_path, target_mm=straight_target_mm,
                      planner={"mode": "guided", "max_explored": 15})
     out = tmp_path / "out"
-    assert main(["plan", "--scenario", str(path), "--out", str(out), "--no-viz"]) == 0
+    assert main(["plan", "--scenario", str(path), "--out", str(out), "--no-viz",
+                 "--verbose"]) == 0
+    captured = capsys.readouterr()
+    assert "M=[10]" in captured.err and "reached" in captured.out
     plan = read_plan(out / "plan.json")
     assert plan.result["reached"] is True
     assert plan.result["tip_error_mm"] < plan.goal["tolerance_mm"]
@@ -64,7 +67,6 @@ def test_plan_reaches_writes_plan_and_replays_from_v0(tmp_path, straight_target_
     assert plan.result["explored"] <= 15
     tree = json.loads((out / "tree.json").read_text())
     assert len(tree["attempts"]) == plan.result["explored"]
-    assert "reached" in capsys.readouterr().out
     # Replaying the steps through the statics from V(0) gives the recorded tips.
     scenario = load_scenario(path)
     from drake_cath.anatomy.anatomy import load_anatomy

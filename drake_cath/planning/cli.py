@@ -28,6 +28,8 @@ def register(subparsers):
     p.add_argument("--max-explored", type=int, help="budget of explored configurations")
     p.add_argument("--time-budget", type=float, metavar="S", help="planning time budget (s)")
     p.add_argument("--no-viz", action="store_true", help="write plan.json and tree.json only")
+    p.add_argument("--verbose", action="store_true",
+                   help="print every explored configuration (to stderr)")
     p.set_defaults(func=run)
 
 
@@ -59,11 +61,16 @@ def run(args: argparse.Namespace) -> int:
     with _progress() as progress:
         bar = progress.add_task("plan", total=scenario.planner.max_explored, best="-")
 
+        planners = []
+
         def report(explored, total, best_m):
             progress.update(bar, completed=explored,
                             best=f"{best_m / MM:.2f} mm" if math.isfinite(best_m) else "-")
+            if args.verbose and planners:
+                progress.console.print(_attempt_line(planners[0]), highlight=False)
 
-        outcome = planning_run.plan_scenario(scenario, anatomy, progress=report)
+        outcome = planning_run.plan_scenario(scenario, anatomy, progress=report,
+                                             on_ready=planners.append)
     out.mkdir(parents=True, exist_ok=True)
     written = [outcome.plan.write(out / "plan.json"),
                planning_run.write_tree(outcome.result, outcome.plan, out / "tree.json")]
@@ -75,6 +82,17 @@ def run(args: argparse.Namespace) -> int:
         return 0
     _explain_failure(outcome, out)
     return EXIT_NOT_REACHED
+
+
+def _attempt_line(planner) -> str:
+    a = planner.attempts[-1]
+    rotation = ", ".join(f"{math.degrees(t):.1f}" for t in a.rotations_rad)
+    if a.accepted:
+        what = f"tip {planner.nodes[a.node].distance_m / MM:.2f} mm from the target"
+    else:
+        what = f"rejected: {a.reason}"
+    return (f"{len(planner.attempts):4d}  from {a.parent:4d}  M={list(a.segments)}  "
+            f"θ=[{rotation}] deg  {what}  ({planner.elapsed_s():.1f} s)")
 
 
 def _write_views(outcome, out: Path, notes: list) -> list:
