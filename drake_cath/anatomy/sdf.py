@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 
 # Weights of a uniform cubic B-spline on its four control points, and their derivatives.
 
@@ -308,7 +308,8 @@ def _reachable(lumen, box_lo, H, seed, reach, band):
     distance = dijkstra(graph, indices=start, limit=reach + 2 * np.sqrt(3) * H)
     reached[tuple(cells[np.isfinite(distance)].T)] = True
     dilation = int(np.ceil(band / H))
-    return ndimage.binary_dilation(reached, iterations=dilation)
+    return ndimage.binary_dilation(reached, structure=np.ones((3, 3, 3), bool),
+                                   iterations=dilation)
 
 
 def _chunked(fn, points, chunk):
