@@ -309,3 +309,86 @@ def node_jacobians(p, B, G, nodes):
                 for j in range(3):
                     J[3 * i + a, 3 * s + j] = blk[a, j]
     return J
+
+
+@njit(cache=True)
+def add_wall_curvature(H, p, B, G, nodes, hessians, weights):
+    """H += Σ_i weights_i J_kᵀ hessians_i J_k (k = nodes_i, J_k = ∂p_k/∂γ), in place."""
+    for i in range(len(nodes)):
+        k = nodes[i]
+        n = 3 * k
+        Jk = np.empty((3, n))
+        Pk = _skew(p[k])
+        for s in range(k):
+            blk = G[s] - _mm(Pk, B[s])
+            for a in range(3):
+                for j in range(3):
+                    Jk[a, 3 * s + j] = blk[a, j]
+        T = np.empty((3, n))
+        Hk = hessians[i] * weights[i]
+        for a in range(3):
+            for b in range(n):
+                T[a, b] = Hk[a, 0] * Jk[0, b] + Hk[a, 1] * Jk[1, b] + Hk[a, 2] * Jk[2, b]
+        for a in range(n):
+            j0, j1, j2 = Jk[0, a], Jk[1, a], Jk[2, a]
+            for b in range(n):
+                H[a, b] += j0 * T[0, b] + j1 * T[1, b] + j2 * T[2, b]
+
+
+@njit(cache=True)
+def _bspline(t, out):
+    """Uniform cubic B-spline weights and their first and second derivatives at t."""
+    s = 1.0 - t
+    t2, t3 = t * t, t * t * t
+    out[0, 0] = s * s * s / 6.0
+    out[0, 1] = (3 * t3 - 6 * t2 + 4) / 6.0
+    out[0, 2] = (-3 * t3 + 3 * t2 + 3 * t + 1) / 6.0
+    out[0, 3] = t3 / 6.0
+    out[1, 0] = -s * s / 2.0
+    out[1, 1] = (3 * t2 - 4 * t) / 2.0
+    out[1, 2] = (-3 * t2 + 2 * t + 1) / 2.0
+    out[1, 3] = t2 / 2.0
+    out[2, 0] = s
+    out[2, 1] = 3 * t - 2
+    out[2, 2] = 1 - 3 * t
+    out[2, 3] = t
+
+
+@njit(cache=True)
+def tricubic(coeffs, base, size, t, h, want_hessian):
+    """Value, gradient and (optionally) Hessian of tricubic B-splines whose 4x4x4 control
+    points start at flat index base[i] of a brick of size³ coefficients (C order)."""
+    n = len(base)
+    d = np.zeros(n)
+    g = np.zeros((n, 3))
+    H = np.zeros((n, 3, 3))
+    wx = np.empty((3, 4))
+    wy = np.empty((3, 4))
+    wz = np.empty((3, 4))
+    for i in range(n):
+        _bspline(t[i, 0], wx)
+        _bspline(t[i, 1], wy)
+        _bspline(t[i, 2], wz)
+        for a in range(4):
+            for b in range(4):
+                row = base[i] + a * size * size + b * size
+                for c in range(4):
+                    C = float(coeffs[row + c])
+                    d[i] += C * wx[0, a] * wy[0, b] * wz[0, c]
+                    g[i, 0] += C * wx[1, a] * wy[0, b] * wz[0, c]
+                    g[i, 1] += C * wx[0, a] * wy[1, b] * wz[0, c]
+                    g[i, 2] += C * wx[0, a] * wy[0, b] * wz[1, c]
+                    if want_hessian:
+                        H[i, 0, 0] += C * wx[2, a] * wy[0, b] * wz[0, c]
+                        H[i, 1, 1] += C * wx[0, a] * wy[2, b] * wz[0, c]
+                        H[i, 2, 2] += C * wx[0, a] * wy[0, b] * wz[2, c]
+                        H[i, 0, 1] += C * wx[1, a] * wy[1, b] * wz[0, c]
+                        H[i, 0, 2] += C * wx[1, a] * wy[0, b] * wz[1, c]
+                        H[i, 1, 2] += C * wx[0, a] * wy[1, b] * wz[1, c]
+        H[i, 1, 0], H[i, 2, 0], H[i, 2, 1] = H[i, 0, 1], H[i, 0, 2], H[i, 1, 2]
+    for i in range(n):
+        for a in range(3):
+            g[i, a] /= h
+            for b in range(3):
+                H[i, a, b] /= h * h
+    return d, g, H

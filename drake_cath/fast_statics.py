@@ -38,6 +38,11 @@ ARMIJO = 1e-4
 class FastOptions:
     max_iterations: int = 200
     step_tolerance_rad: float = 1e-9  # a full step this small ends the iteration
+    # ... and so does one whose successor, at the observed quadratic rate, would be this
+    # small (same active set and exact Hessian over the last two steps).
+    predicted_step_tolerance_rad: float = 1e-12
+    quadratic_step_limit_rad: float = 1e-6  # ... for a step no longer than this
+    converged_violation: float = 1e-7  # Σ wall violation, in segment lengths (~1e-10 m)
     max_step_rad: float = 0.5  # per component; longer QP steps are shortened
     qp_iterations: int = 400
     qp_tolerance: float = 1e-13  # linearised clearance, in segment lengths
@@ -62,6 +67,56 @@ def _single_threaded_blas():
         from threadpoolctl import ThreadpoolController
         _CONTROLLER = ThreadpoolController()
     return _CONTROLLER.limit(limits=1, user_api="blas")
+
+
+class CompiledSmoothLumen:
+    """The anatomy's smooth lumen (anatomy.SmoothLumen over sdf.SmoothSignedDistance),
+    evaluated by the compiled tricubic kernel: the same B-spline and the same numbers as
+    the numpy evaluation, ~10x cheaper for the few dozen points of one chain."""
+
+    def __init__(self, lumen):
+        self.lumen = lumen
+        self.field = field = lumen.field
+        self.R_WA, self.p_WA = lumen.R_WA, lumen.p_WA
+        self.coeffs = field.coeffs.reshape(-1)
+        self.size = field.brick + 3
+
+    @classmethod
+    def wrap(cls, lumen):
+        field = getattr(lumen, "field", None)
+        needed = ("coeffs", "brick_index", "num_bricks", "origin", "h", "brick", "_strides",
+                  "_conservative")
+        if field is None or not hasattr(lumen, "R_WA") or not all(
+                hasattr(field, name) for name in needed):
+            return lumen
+        return cls(lumen)
+
+    def _evaluate(self, p_W, want_hessian):
+        f = self.field
+        p = (np.atleast_2d(p_W) - self.p_WA) @ self.R_WA
+        u = (p - f.origin) / f.h
+        cell = np.floor(u).astype(np.int64)
+        brick = cell // f.brick
+        in_box = np.all((brick >= 0) & (brick < f.num_bricks), axis=1)
+        ids = np.full(len(p), -1, np.int64)
+        b = brick[in_box]
+        ids[in_box] = f.brick_index[b[:, 0], b[:, 1], b[:, 2]]
+        fine = ids >= 0
+        base = ids * f._strides[0] * self.size + (cell - brick * f.brick) @ f._strides
+        d, g, H = fk.tricubic(self.coeffs, np.where(fine, base, 0), self.size, u - cell, f.h,
+                              want_hessian)
+        if not fine.all():
+            d[~fine], g[~fine] = f._conservative(p[~fine])
+            H[~fine] = 0.0
+        return d, g @ self.R_WA.T, H
+
+    def signed_distance(self, p_W):
+        d, g, _ = self._evaluate(p_W, False)
+        return d, g
+
+    def signed_distance_hessian(self, p_W):
+        H = self._evaluate(p_W, True)[2]
+        return self.R_WA @ H @ self.R_WA.T
 
 
 class _Point:
@@ -104,7 +159,7 @@ class SqpSolver:
         self.options = options or FastOptions()
         self.l = statics.l
         self.p_WB, self.R_WB = statics.p_WB, statics.R_WB
-        self.lumen = statics.lumen
+        self.lumen = CompiledSmoothLumen.wrap(statics.lumen)
         self.has_walls = statics.has_walls
         self.M = problem.num_segments
         self.Q = problem.Q
@@ -112,6 +167,7 @@ class SqpSolver:
         self.x_rest = problem.gamma_rest.ravel()
         self.F = problem.node_force_W
         self.radius = problem.node_radius[1:]
+        self._rho = 0.0  # the last ρ of the A_aᵀA_a modification that made H definite
         self.trace: list[tuple] = []  # per iteration: (f, violation, step, alpha, shift, active)
 
     # ---- the QP ------------------------------------------------------------------------
@@ -126,12 +182,9 @@ class SqpSolver:
                              pt.coef, w)
         H[np.diag_indices_from(H)] += self.scale * self.Q
         if len(active):
-            # - Σ (λ_k/l) J_kᵀ ∇²d_k J_k over the walls in contact, as one product.
             hessians = self.lumen.signed_distance_hessian(pt.p_W[active + 1])
-            J = fk.node_jacobians(pt.p, pt.B, pt.G, active + 1)
-            weighted = hessians * (-lam[active] / self.l)[:, None, None]
-            T = np.einsum("kij,kjb->kib", weighted, J.reshape(len(active), 3, -1))
-            H += J.T @ T.reshape(J.shape)
+            fk.add_wall_curvature(H, pt.p, pt.B, pt.G, active + 1, hessians,
+                                  -lam[active] / self.l)
         return H
 
     def _factor(self, H, pt: _Point, lam: np.ndarray):
@@ -139,20 +192,24 @@ class SqpSolver:
         active walls: a constrained equilibrium is a minimum on the wall, not across it, so
         H itself can be indefinite along the wall normals (the field's facet-scale curvature
         times a large contact force), and this term leaves the QP step unchanged while the
-        active set holds. Then, far from any equilibrium, by a diagonal shift."""
-        L, info = dpotrf(H, lower=1, clean=1)
-        if info == 0:
-            return L, 0.0
+        active set holds. The last ρ that worked is tried first. Then, far from any
+        equilibrium, by a diagonal shift."""
         active = np.flatnonzero(lam > 0)
+        if self._rho == 0.0 or len(active) == 0:
+            L, info = dpotrf(H, lower=1, clean=1)
+            if info == 0:
+                return L, 0.0
         if len(active):
             A = pt.jacobian(active, self.l)
             AtA = A.T @ A
-            rho = 1.0 / max(1.0, float(np.max(np.diag(AtA))))
+            rho = self._rho or 1.0 / max(1.0, float(np.max(np.diag(AtA))))
             for _ in range(8):
                 L, info = dpotrf(H + rho * AtA, lower=1, clean=1)
                 if info == 0:
+                    self._rho = rho
                     return L, rho
                 rho *= 10.0
+        self._rho = 0.0
         tau = 1e-6 * np.max(np.abs(np.diag(H)))
         for _ in range(40):
             L, info = dpotrf(H + tau * np.eye(len(H)), lower=1, clean=1)
@@ -176,7 +233,10 @@ class SqpSolver:
             lam_rows = _bound_qp(Gd, h, lam0[rows], self.options)
             p = dtrtrs(L, Y @ lam_rows - z, lower=1, trans=1)[0]
             others = np.setdiff1d(np.arange(self.M), rows)
-            if len(others) == 0:
+            # |A_k p| ≤ √3 k (k + 1) max|p| in segment lengths: a step this short cannot
+            # reach a wall farther than CANDIDATE_CLEARANCE.
+            bound = np.sqrt(3.0) * self.M * (self.M + 1) * np.max(np.abs(p), initial=0.0)
+            if len(others) == 0 or bound < CANDIDATE_CLEARANCE:
                 break
             # Linearised clearances of the constraints left out: add any the step violates.
             slack = pt.c[others] + pt.jacobian(others, self.l) @ p
@@ -195,6 +255,7 @@ class SqpSolver:
         pt = _Point(self, np.asarray(x0, float).ravel().copy())
         lam = np.zeros(self.M) if lam0 is None else np.maximum(np.asarray(lam0, float), 0.0)
         nu = 0.0
+        previous = None  # (step, active set, exact Hessian) of the last full step
         if not pt.finite:
             return FastOutcome(pt.x, lam, False, "non-finite start", 0)
         for it in range(1, opts.max_iterations + 1):
@@ -224,9 +285,16 @@ class SqpSolver:
             lam = lam + alpha * (lam_qp - lam) if alpha < 1.0 else lam_qp
             self.trace.append((pt.f, pt.violation, step, alpha, shift, int(np.sum(lam_qp > 0))))
             pt = new
-            if alpha == 1.0 and step <= opts.step_tolerance_rad:
-                self.final = pt
-                return FastOutcome(pt.x, lam, True, f"converged in {it} SQP iterations", it)
+            active, exact = tuple(np.flatnonzero(lam_qp > 0)), shift >= 0.0
+            if alpha == 1.0 and pt.violation <= opts.converged_violation:
+                quadratic = (previous is not None and previous[1] == active and previous[2]
+                             and exact and step <= opts.quadratic_step_limit_rad
+                             and step * (step / previous[0]) ** 2
+                             <= opts.predicted_step_tolerance_rad)
+                if step <= opts.step_tolerance_rad or quadratic:
+                    return FastOutcome(pt.x, lam, True, f"converged in {it} SQP iterations",
+                                       it)
+            previous = (step, active, exact) if alpha == 1.0 else None
         return FastOutcome(pt.x, lam, False,
                            f"no convergence in {opts.max_iterations} SQP iterations",
                            opts.max_iterations)
@@ -285,16 +353,22 @@ def _bound_qp(G, h, lam0, options: FastOptions) -> np.ndarray:
 # ---- the entry point used by TelescopingStatics(solver="fast") -----------------------------
 
 def warm_multipliers(statics, problem, warm_start) -> Optional[np.ndarray]:
-    """Scaled wall multipliers from a previous result's contact forces, truncated or
-    extended with zeros (a new segment starts off the wall)."""
+    """Scaled wall multipliers from a previous result's contact forces. After an insertion
+    of ΔM segments they move ΔM nodes distally: the introducer pushes material in, so the
+    node that now sits at a contact point is the one ΔM further along (a retraction moves
+    them back). Only a guess for the first QP's active set and Hessian."""
     forces = getattr(warm_start, "multipliers", None)
     if forces is None:
         return None
+    forces = np.asarray(forces, float)
     M = problem.num_segments
+    shift = M - len(forces)
     lam = np.zeros(M)
-    n = min(M, len(forces))
-    lam[:n] = np.asarray(forces, float)[:n] * statics.l / np.max(problem.Q)
-    return lam
+    source = np.arange(len(forces))
+    target = source + shift
+    keep = (target >= 0) & (target < M)
+    lam[target[keep]] = forces[source[keep]]
+    return lam * statics.l / np.max(problem.Q)
 
 
 def _refusal(statics, problem) -> Optional[str]:

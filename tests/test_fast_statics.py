@@ -261,3 +261,18 @@ def test_an_infeasible_problem_is_reported_not_returned_as_a_shape():
     assert not result.success
     assert result.solver == "fast->snopt" and "fast failed" in result.status
     assert result.p_W is None and result.max_violation_m > 0.1e-3
+
+
+def test_compiled_smooth_lumen_gives_the_fields_own_numbers(arch):
+    from drake_cath.fast_statics import CompiledSmoothLumen
+    compiled = CompiledSmoothLumen.wrap(arch.lumen)
+    assert isinstance(compiled, CompiledSmoothLumen)
+    points = arch.p_WB + np.array([0, 0, 0.03]) + rng.normal(size=(40, 3)) * 0.008
+    points[:3] += 0.3  # outside the field's box: the conservative fallback answers
+    d, g = arch.lumen.signed_distance(points)
+    d_c, g_c = compiled.signed_distance(points)
+    assert np.allclose(d_c, d, rtol=0, atol=1e-15) and np.allclose(g_c, g, rtol=0, atol=1e-12)
+    H = arch.lumen.signed_distance_hessian(points)
+    assert np.allclose(compiled.signed_distance_hessian(points), H, rtol=0,
+                       atol=1e-9 * np.max(np.abs(H)))
+    assert CompiledSmoothLumen.wrap(TorusLumen(0.04, 0.012)).__class__ is TorusLumen
