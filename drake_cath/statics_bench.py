@@ -14,7 +14,9 @@ Two lumens: the torus tube of the statics issue (centreline radius 40 mm, lumen 
 Both sequences start from the same shape at M = 39 (a quasi-static insertion from M = 1
 with the fast path, given as a bare γ). Every step of both sequences is also compared:
 energy, node positions, wall violation and contact set (`agreement`). SNOPT is the
-baseline: `ratio` = snopt_ms / fast_ms (> 1: the fast path is faster).
+baseline: `ratio` = snopt_ms / fast_ms (> 1: the fast path is faster), from wall-clock
+time; `cpu_ratio` is the same from this process's CPU time, which the other jobs on a
+shared machine inflate less.
 """
 
 import math
@@ -53,10 +55,20 @@ def arch_case(solver: str):
 CASES = {"torus": torus_case, "arch": arch_case}
 
 
+class Timing(float):
+    """Wall-clock ms, with the process CPU ms beside it (the 2 cores here are shared, so
+    wall time includes waiting for a core)."""
+
+    def __new__(cls, wall_ms, cpu_ms):
+        out = super().__new__(cls, wall_ms)
+        out.cpu_ms = cpu_ms
+        return out
+
+
 def _timed_solve(statics, M, theta, warm_start=None):
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     result = statics.solve([M], [theta], warm_start=warm_start)
-    ms = 1e3 * (time.perf_counter() - start)
+    ms = Timing(1e3 * (time.perf_counter() - start), 1e3 * (time.process_time() - cpu))
     if not result.success:
         raise DrakeCathError(f"benchmark solve failed ({statics.solver_name}, M={M}, "
                              f"θ={math.degrees(theta):.1f}°): {result.status}")
@@ -97,9 +109,16 @@ def approach_shape(case: str, M: int) -> np.ndarray:
     return result.gamma.copy()
 
 
-def _row(snopt_ms, fast_ms, contacts, **extra) -> dict:
-    row = {"snopt_ms": snopt_ms, "fast_ms": fast_ms, "ratio": snopt_ms / fast_ms,
-           "contacts": contacts}
+def _median(times) -> Timing:
+    times = list(times)
+    return Timing(statistics.median(times), statistics.median(t.cpu_ms for t in times))
+
+
+def _row(snopt_ms: Timing, fast_ms: Timing, contacts, **extra) -> dict:
+    row = {"snopt_ms": float(snopt_ms), "fast_ms": float(fast_ms),
+           "ratio": snopt_ms / fast_ms, "contacts": contacts,
+           "snopt_cpu_ms": snopt_ms.cpu_ms, "fast_cpu_ms": fast_ms.cpu_ms,
+           "cpu_ratio": snopt_ms.cpu_ms / fast_ms.cpu_ms}
     row.update(extra)
     return row
 
@@ -128,7 +147,7 @@ def bench_case(case: str, repeats: int) -> tuple[dict, dict]:
                 results[name], ms = _timed_solve(s, M, theta)
                 cold[name].append(ms)
         rows[f"{case}_M{M}_cold"] = _row(
-            statistics.median(cold["snopt"]), statistics.median(cold["fast"]),
+            _median(cold["snopt"]), _median(cold["fast"]),
             len(results["fast"].contact_nodes),
             energy_rel_diff=abs(results["fast"].energy_J - results["snopt"].energy_J)
             / abs(results["snopt"].energy_J))
@@ -136,22 +155,22 @@ def bench_case(case: str, repeats: int) -> tuple[dict, dict]:
         window = slice(max(0, index - INSERTION_WINDOW + 1), index + 1) if index else \
             slice(0, INSERTION_WINDOW)
         rows[f"{case}_M{M}_warm_insertion"] = _row(
-            statistics.median(ms for _, ms in runs["snopt"][window]),
-            statistics.median(ms for _, ms in runs["fast"][window]),
+            _median(ms for _, ms in runs["snopt"][window]),
+            _median(ms for _, ms in runs["fast"][window]),
             len(runs["fast"][index][0].contact_nodes))
         rows[f"{case}_M{M}_warm_rotation"] = _row(
-            statistics.median(ms for _, ms in rotation_runs[M]["snopt"]),
-            statistics.median(ms for _, ms in rotation_runs[M]["fast"]),
+            _median(ms for _, ms in rotation_runs[M]["snopt"]),
+            _median(ms for _, ms in rotation_runs[M]["fast"]),
             max(len(r.contact_nodes) for r, _ in rotation_runs[M]["fast"]))
         if case == "torus":
             ipopt, theta = torus_case("ipopt")
-            rows[f"{case}_M{M}_cold"]["ipopt_ms"] = _timed_solve(ipopt, M, theta)[1]
+            rows[f"{case}_M{M}_cold"]["ipopt_ms"] = float(_timed_solve(ipopt, M, theta)[1])
             steps = run_sequence(ipopt, insertion[index + 1 - IPOPT_INSERTION_STEPS:index + 1]
                                  if index else insertion[:IPOPT_INSERTION_STEPS],
                                  runs["snopt"][index - IPOPT_INSERTION_STEPS][0]
                                  if index else start)
-            rows[f"{case}_M{M}_warm_insertion"]["ipopt_ms"] = statistics.median(
-                ms for _, ms in steps)
+            rows[f"{case}_M{M}_warm_insertion"]["ipopt_ms"] = float(statistics.median(
+                ms for _, ms in steps))
     return rows, agreement
 
 
