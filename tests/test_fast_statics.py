@@ -276,3 +276,14 @@ def test_compiled_smooth_lumen_gives_the_fields_own_numbers(arch):
     assert np.allclose(compiled.signed_distance_hessian(points), H, rtol=0,
                        atol=1e-9 * np.max(np.abs(H)))
     assert CompiledSmoothLumen.wrap(TorusLumen(0.04, 0.012)).__class__ is TorusLumen
+
+
+def test_fast_path_passes_the_exact_validation_cases():
+    """Free space, two telescoping tools, gravity and tip loads (validation.py)."""
+    from drake_cath import validation
+    for case in validation.exact_cases("fast"):
+        assert case["tip_error_over_L"] <= 1e-9, case
+    for kind, load in (("udl", 10), ("end", 5)):
+        fast = validation.cantilever_tip_deflection(kind, load, 10, "fast")
+        snopt = validation.cantilever_tip_deflection(kind, load, 10, "snopt")
+        assert fast == pytest.approx(snopt, rel=1e-7)
