@@ -66,9 +66,11 @@ def bench_anatomy(yaml_path, repeats=5, points=20000, drake_points=400) -> dict:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         anatomy = load_anatomy(yaml_path)
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     field = anatomy.build_field(rebuild=True)
     build_s = time.perf_counter() - start
+    # CPU seconds: on a shared machine the wall time mostly measures the other jobs.
+    build_cpu_s = time.process_time() - cpu_start
     p = wall_points(anatomy, points)
     lumen = anatomy.lumen
     lumen.signed_distance(p)  # touch the coefficients once
@@ -91,6 +93,7 @@ def bench_anatomy(yaml_path, repeats=5, points=20000, drake_points=400) -> dict:
         "field_MB": round(field.coeffs.nbytes / 1e6, 1),
         "exact_queries": field.stats.exact_queries,
         "build_s": round(build_s, 2),
+        "build_cpu_s": round(build_cpu_s, 2),
         "points": len(p),
         "smooth_us_per_point": round(smooth_us, 3),
         "drake_exact_us_per_point": round(drake_us, 2),
