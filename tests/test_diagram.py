@@ -15,6 +15,7 @@ from drake_cath.statics import TelescopingStatics
 from drake_cath.systems.diagram import build_diagram
 from drake_cath.systems.plan_source import PlanSource, Schedule, plan_schedule
 from drake_cath.systems.scripted import scripted_plan
+from drake_cath.systems.statics_system import StaticsSystem
 from drake_cath.tools import load_tool
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -96,15 +97,39 @@ def test_anatomy_is_in_scene_graph(setup):
     del query  # before the context and diagram go
 
 
+class _ClosedTube:
+    """A Lumen (test geometry): a straight tube of 0.6 mm radius along z (the wire, 0.44 mm,
+    cannot fold back in it), closed 20 mm from the base."""
+
+    def signed_distance(self, p_W):
+        p_W = np.atleast_2d(p_W)
+        rho = np.linalg.norm(p_W[:, :2], axis=1)
+        side, cap = 0.6 * MM - rho, 20 * MM - p_W[:, 2]
+        grad_side = np.column_stack([-p_W[:, :2] / np.maximum(rho, 1e-300)[:, None],
+                                     np.zeros(len(p_W))])
+        grad_cap = np.tile([0.0, 0.0, -1.0], (len(p_W), 1))
+        use_cap = cap < side
+        return np.where(use_cap, cap, side), np.where(use_cap[:, None], grad_cap, grad_side)
+
+
 def test_failed_step_raises_a_clear_error(setup):
-    anatomy, statics, plan = setup
-    # 90 segments: beyond the guidewire's 100 mm travel (80 segments).
-    schedule = Schedule(np.array([[12.5 * MM, 0, 12.5 * MM, 0], [90 * 1.25 * MM, 0, 12.5 * MM, 0]]))
-    station = build_diagram(schedule, statics, anatomy, step_duration_s=STEP_S)
+    anatomy, _, _ = setup
+    wire = TelescopingStatics([load_tool("radifocus_glidewire_035")], 1.25 * MM, np.zeros(3),
+                              np.eye(3), _ClosedTube())
+    # 12.5 mm fits in the closed tube; 37.5 mm cannot: no equilibrium inside the lumen.
+    schedule = Schedule(np.array([[10 * 1.25 * MM, 0.0], [30 * 1.25 * MM, 0.0]]))
+    station = build_diagram(schedule, wire, anatomy, step_duration_s=STEP_S)
     simulator = Simulator(station.diagram)
     simulator.Initialize()
-    with pytest.raises(PlanningError, match="asked for 90 segments"):
+    assert station.shape(simulator.get_context()).success
+    with pytest.raises(PlanningError, match=r"statics failed at t = 0.250 s for segments \[30\]"):
         simulator.AdvanceTo(1.5 * STEP_S)
+    # Beyond the size the system was built for: a clear refusal, not an index error.
+    system = StaticsSystem(wire, STEP_S, max_segments=20)
+    context = system.CreateDefaultContext()
+    system.get_input_port(0).FixValue(context, schedule.configurations_m_rad[1])
+    with pytest.raises(PlanningError, match="asked for 30 segments.*built for 1..20"):
+        system.ExecuteInitializationEvents(context)
 
 
 class _ShiftedTip(LeafSystem):

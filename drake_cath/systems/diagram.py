@@ -29,7 +29,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, System
 from drake_cath.planning.plan_file import Plan
 from drake_cath.statics import StaticsResult, TelescopingStatics
 from drake_cath.systems.plan_source import PlanSource, ReplanRequest, Schedule, plan_schedule
-from drake_cath.systems.statics_system import StaticsSystem
+from drake_cath.systems.statics_system import StaticsSystem, segments_and_rotations
 from drake_cath.systems.tool_visualizer import ToolVisualizer
 
 DEFAULT_STEP_DURATION_S = 0.4
@@ -75,8 +75,10 @@ def build_diagram(plan_or_schedule: Plan | Schedule, statics: TelescopingStatics
     builder = DiagramBuilder()
     source = builder.AddNamedSystem("plan_source", PlanSource(
         schedule, step_duration_s, replanner=replanner, replan_threshold_m=replan_threshold_m))
-    shape = builder.AddNamedSystem("statics", StaticsSystem(statics, step_duration_s,
-                                                            initial_shape))
+    longest = segments_and_rotations(schedule.configurations_m_rad.max(axis=0), statics.l)[0]
+    travel = max(tool.max_segments(statics.l) for tool in statics.tools)
+    shape = builder.AddNamedSystem("statics", StaticsSystem(
+        statics, step_duration_s, initial_shape, max_segments=max(max(longest), travel)))
     builder.Connect(source.GetOutputPort("configuration_m_rad"),
                     shape.GetInputPort("configuration_m_rad"))
 

@@ -17,13 +17,20 @@ from drake_cath.statics import TelescopingStatics
 MM = 1e-3
 
 
+def _pose_mm(X) -> list:
+    """A 4x4 pose with its translation in mm, as the plan file stores it."""
+    matrix = X.GetAsMatrix4()
+    matrix[:3, 3] /= MM
+    return matrix.tolist()
+
+
 def plan_header(anatomy, statics: TelescopingStatics) -> dict:
     """The plan fields that describe the set-up: tools, anatomy, start and goal (mm, deg)."""
     return dict(
         segment_length_mm=statics.l / MM,
         tools=[{"name": tool.name} for tool in statics.tools],
         anatomy={"name": anatomy.spec.name, "mesh": str(anatomy.spec.mesh_path()),
-                 "sha256": anatomy.sha256, "X_WA": anatomy.X_WAp.GetAsMatrix4().tolist()},
+                 "sha256": anatomy.sha256, "X_WA": _pose_mm(anatomy.X_WAp)},
         start={"point_mm": (statics.p_WB / MM).tolist(),
                "direction": statics.R_WB[:, 2].tolist(),
                "bend_reference": statics.R_WB[:, 0].tolist()},

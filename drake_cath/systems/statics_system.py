@@ -5,8 +5,9 @@ Insertions are rounded to whole segments (M_j = round(δ_j / l)), the model's re
 
 Outputs (all computed from the state, so they do not feed through from the input):
 - `node_positions_W_m`: 3·(N+1) numbers, the shared centreline's nodes [x0, y0, z0, x1, ...]
-  (node 0 at the introducer), N = the most segments any tool can insert (its travel / l).
-  Nodes beyond the longest tool repeat its last node, so the vector is always a valid polyline.
+  (node 0 at the introducer), N = `max_segments` (the diagram passes the plan's longest
+  insertion, at least the tools' travel / l). Nodes beyond the longest tool repeat its last
+  node, so the vector is always a valid polyline.
 - `tool_segments`: one number per tool, M_j: tool j occupies nodes 0..M_j.
 - `tip_position_W_m`: node M_0, the tip of the innermost tool.
 - `shape`: the whole StaticsResult (an abstract port), for anything else.
@@ -45,16 +46,18 @@ def _unsolved(num_tools: int) -> StaticsResult:
 
 class StaticsSystem(LeafSystem):
     def __init__(self, statics: TelescopingStatics, update_period_s: float,
-                 initial_shape: StaticsResult | None = None):
+                 initial_shape: StaticsResult | None = None, max_segments: int | None = None):
         """`initial_shape` (optional) warm-starts the first solve, e.g. with the planner's
-        root shape; otherwise V(0) is solved from the rest shape."""
+        root shape; otherwise V(0) is solved from the rest shape. `max_segments` sizes the
+        node output (default: the longest tool travel / l)."""
         super().__init__()
         if not update_period_s > 0:
             raise PlanningError(f"statics update period must be positive, got {update_period_s} s.")
         self.statics = statics
         self.num_tools = len(statics.tools)
-        self.max_segments = [tool.max_segments(statics.l) for tool in statics.tools]
-        self.num_nodes = max(self.max_segments) + 1
+        travel = max(tool.max_segments(statics.l) for tool in statics.tools)
+        self.max_segments = int(max_segments if max_segments is not None else travel)
+        self.num_nodes = self.max_segments + 1
         self._initial_shape = initial_shape if initial_shape is not None \
             else _unsolved(self.num_tools)
 
@@ -84,12 +87,12 @@ class StaticsSystem(LeafSystem):
         if previous.success and previous.segments == segments \
                 and np.allclose(previous.rotations_rad, rotations, rtol=0.0, atol=1e-12):
             return
-        for j, (m, m_max) in enumerate(zip(segments, self.max_segments)):
-            if not 1 <= m <= m_max:
+        for j, m in enumerate(segments):
+            if not 1 <= m <= self.max_segments:
                 raise PlanningError(
                     f"tool {j} ({self.statics.tools[j].name}) asked for {m} segments at "
-                    f"t = {context.get_time():.3f} s; it can insert 1..{m_max} "
-                    f"(travel {self.statics.tools[j].travel_mm:g} mm): fix the plan's steps.")
+                    f"t = {context.get_time():.3f} s; this StaticsSystem was built for "
+                    f"1..{self.max_segments}: pass a larger max_segments, or fix the step.")
         result = self.statics.solve(segments, rotations,
                                     warm_start=previous if previous.success else None)
         if not result.success:
