@@ -2,8 +2,9 @@
 # left common carotid artery (LCCA, target within ε = 2 mm, from the anatomy YAML) without
 # entering the left subclavian (LSA), on the default generated type I arch.
 #
-# Paper settings kept: l = 1.25 mm, a budget of 100 explored configurations in paper mode,
-# the 0.035" angled Glidewire as tool 1, the robot's 100 mm stroke (tools' travel_mm).
+# Paper settings kept: l = 1.25 mm, the 0.035" angled Glidewire as tool 1, the robot's
+# 100 mm stroke (tools' travel_mm). The paper explored 100 configurations: run its mode with
+# `--mode paper --max-explored 100`; the budget below is the guided mode's.
 # Changed, and why:
 # - Start depth. This arch's introducer sits 80 mm below the LSA, not at the paper
 #   phantom's: the LCCA target is ~121 mm away along the lumen, beyond 12.5 + 100 mm of wire.
@@ -20,7 +21,7 @@ initial_insertion_mm: [30.0, 45.0]
 initial_rotation_deg: [0.0, 0.0]
 planner:
   mode: guided
-  max_explored: 100
+  max_explored: 200
   time_budget_s: 1800
   seed: 0
   # null: derived from ε and the tip shape (ΔM·l <= 2ε; Δθ sweeps the tip by ~ε).

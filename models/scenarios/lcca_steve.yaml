@@ -3,8 +3,9 @@
 # entering the left subclavian (LSA), on the stEVE patient tree (its mesh is read from
 # ../shared, which must sit beside the repository).
 #
-# Paper settings kept: l = 1.25 mm, a budget of 100 explored configurations in paper mode,
-# the 0.035" angled Glidewire as tool 1, the robot's 100 mm stroke (tools' travel_mm).
+# Paper settings kept: l = 1.25 mm, the 0.035" angled Glidewire as tool 1, the robot's
+# 100 mm stroke (tools' travel_mm). The paper explored 100 configurations: run its mode with
+# `--mode paper --max-explored 100`; the budget below is the guided mode's.
 # Changed, and why:
 # - Start depth. The stEVE start sits 75 mm below the LSA origin, not at the paper
 #   phantom's: the LCCA target is ~128 mm away along the lumen, beyond 12.5 + 100 mm of wire.
@@ -18,10 +19,13 @@ anatomy: ../anatomy/stEVE_dualdevicenav.yaml
 tools: [radifocus_glidewire_035, vertebral_catheter_5f]
 segment_length_mm: 1.25
 initial_insertion_mm: [30.0, 45.0]
-initial_rotation_deg: [0.0, 0.0]
+# This anatomy YAML has no bend_reference, so rotation 0 is an arbitrary direction; the
+# operator turns the curves toward the arch apex (the aortic_arch landmark), which is
+# -110.2 deg here (0 on the generated arches, whose bend_reference points there).
+initial_rotation_deg: [-110.0, -110.0]
 planner:
   mode: guided
-  max_explored: 100
+  max_explored: 200
   time_budget_s: 1800
   seed: 0
   # null: derived from ε and the tip shape (ΔM·l <= 2ε; Δθ sweeps the tip by ~ε).
