@@ -3,7 +3,7 @@ SNOPT and, where it exists, the fast solver. Planning time, explored configurati
 success per case, and ratios to the baseline (paper mode, SNOPT) measured in the same run.
 
 Planning runs are long (each explored configuration is a statics solve), so each case is
-planned `--plan-repeats` times (default 1) and the median taken; a seeded paper-mode run and
+planned `--plan-repeats` times (default 1, after an untimed warm-up) and the median taken; a seeded paper-mode run and
 a guided run are deterministic, so repeats only measure time.
 """
 
@@ -13,6 +13,8 @@ from pathlib import Path
 from drake_cath.planning.run import load_scenario_anatomy, plan_scenario, with_overrides
 from drake_cath.scenario import load_scenario
 
+# The paper explored 100 configurations; the guided mode uses the scenario's budget.
+PAPER_BUDGET = 100
 SCENARIO = Path(__file__).resolve().parents[2] / "models" / "scenarios" / "lcca_default.yaml"
 
 
@@ -35,9 +37,13 @@ def run(args) -> dict:
     anatomy = load_scenario_anatomy(scenario)
     solvers = ["snopt"] + (["fast"] if _fast_available() else [])
     cases = {}
+    for solver in solvers:  # warm-up: compiled kernels, caches (geodesic field, SDF)
+        plan_scenario(with_overrides(scenario, mode="guided", solver=solver, max_explored=2),
+                      anatomy)
     for mode in ("paper", "guided"):
         for solver in solvers:
-            s = with_overrides(scenario, mode=mode, solver=solver)
+            s = with_overrides(scenario, mode=mode, solver=solver,
+                               max_explored=PAPER_BUDGET if mode == "paper" else None)
             times, outcome = [], None
             for _ in range(repeats):
                 outcome = plan_scenario(s, anatomy)
