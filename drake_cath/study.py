@@ -27,6 +27,7 @@ from drake_cath.study_grid import (AXES, GridSpec, check_grid_spec, grid_points,
                                    parse_axis_range)
 
 BACKENDS = ("local", "ray")
+REPRODUCE_TOLERANCE_MM = 0.1
 
 
 def register(subparsers):
@@ -71,12 +72,12 @@ def execute(source, points, *, workers: int = 1, backend: str = "local", address
     from drake_cath import study_exec
     rows = {}
     with _progress(quiet) as progress:
-        bar = progress.add_task(progress_label, total=len(points), failed=0)
+        bar = progress.add_task(progress_label, total=len(points), info="points, 0 failed")
 
         def on_row(point, row):
             rows[point.key()] = row
-            progress.update(bar, advance=1,
-                            failed=sum(not r["success"] for r in rows.values()))
+            failed = sum(not r["success"] for r in rows.values())
+            progress.update(bar, advance=1, info=f"points, {failed} failed")
 
         if backend == "ray":
             study_exec.run_ray(source, points, on_row, address=address,
@@ -93,7 +94,7 @@ def _progress(quiet: bool):
     from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
                                TimeElapsedColumn, TimeRemainingColumn)
     return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("points, {task.fields[failed]} failed"), TimeElapsedColumn(),
+                    TextColumn("{task.fields[info]}"), TimeElapsedColumn(),
                     TimeRemainingColumn(), console=Console(stderr=True, quiet=quiet))
 
 
@@ -121,11 +122,31 @@ def study_plan(scenario_path, plan_path, out: Path, spec: GridSpec, *, workers=1
         world.anatomy.target_tolerance_m * 1e3,
         "backend": backend, "workers": workers, "wall_s": round(elapsed, 3),
         "solver": next((r.get("solver") for r in rows if r.get("solver")), None)}
+    header["nominal_replay"] = nominal_replay_check(world.plan, rows)
     document = study_report.write_results(out, header, rows)
     title = f"{world.anatomy.spec.name}: {label}"
     study_report.plot_axes(rows, out / "study_axes.png", title, header["tolerance_mm"])
     study_report.plot_heatmaps(rows, out / "study_joint.png", title)
     return document
+
+
+def nominal_replay_check(plan, rows) -> dict:
+    """How far the a = b = α = 0 replay departs from the plan's own tips. More than 0.1 mm
+    means the plan was made with another statics (solver, settings or code version)."""
+    import numpy as np
+    nominal = next((r for r in rows if r["group"] == "nominal"), None)
+    if nominal is None:
+        return {"checked": False}
+    planned = np.array([s.tip_mm for s in plan.steps])
+    replayed = np.array(nominal["tips_mm"]).reshape(-1, 3)
+    k = len(replayed)
+    deviation = np.linalg.norm(replayed - planned[:k], axis=1) if k else np.zeros(0)
+    over = np.flatnonzero(deviation > REPRODUCE_TOLERANCE_MM)
+    return {"checked": True, "steps_compared": int(k), "steps_planned": len(planned),
+            "max_tip_deviation_mm": round(float(deviation.max()), 6) if k else None,
+            "first_step_over_tolerance": int(over[0]) if len(over) else None,
+            "tolerance_mm": REPRODUCE_TOLERANCE_MM,
+            "reproduces_plan": bool(k == len(planned) and not len(over))}
 
 
 def check_default_frame(world):
@@ -158,9 +179,20 @@ def run(args: argparse.Namespace) -> int:
     if args.robust:
         from drake_cath.planning.robust import plan_robust
         robust_dir = out / "robust"
-        outcome = plan_robust(args.scenario, spec, robust_dir / "plan.json",
-                              solver=args.solver, nominal_plan=args.plan,
-                              nominal_rows=documents["this plan"]["rows"])
+        with _progress(False) as progress:
+            bar = progress.add_task("robust planning", total=None, info="explored")
+
+            def report(explored, total, best_m):
+                progress.update(bar, completed=explored, total=total,
+                                info=f"explored, best {best_m * 1e3:.2f} mm")
+
+            outcome = plan_robust(args.scenario, spec, robust_dir / "plan.json",
+                                  solver=args.solver, nominal_plan=args.plan,
+                                  nominal_rows=documents["this plan"]["rows"], progress=report)
+        if not outcome.reached:
+            print(f"drake-cath study: the robust planner did not reach the goal in every sample "
+                  f"({outcome.summary['stop_reason']}); studying its best path anyway.",
+                  file=sys.stderr)
         documents["robust plan"] = study_plan(args.scenario, outcome.plan_path, robust_dir,
                                               spec, label="robust plan", **common)
         documents["robust plan"]["robust_planning"] = outcome.summary
@@ -169,6 +201,14 @@ def run(args: argparse.Namespace) -> int:
     console.print(study_report.summary_table(
         documents, f"tolerance ranges (contiguous successes around 0): {Path(args.plan).name}"))
     for name, d in documents.items():
+        check = d["nominal_replay"]
+        if check.get("checked") and not check["reproduces_plan"]:
+            console.print(f"[bold red]warning[/]: {name}: the unperturbed replay departs from the "
+                          f"plan's tips (by {check['max_tip_deviation_mm']} mm; first over "
+                          f"{REPRODUCE_TOLERANCE_MM} mm at step "
+                          f"{check['first_step_over_tolerance']}): the plan was made with "
+                          f"another statics (solver or code version); re-plan, or pass "
+                          f"--solver to match the plan's provenance.solver.")
         counts = ", ".join(f"{k}: {v}" for k, v in sorted(d["outcomes"].items()))
         console.print(f"{name}: {counts}; {d['wall_s']:.1f} s on {d['backend']} "
                       f"({d['workers']} workers)")

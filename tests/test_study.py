@@ -107,6 +107,7 @@ def test_study_matches_closed_form_and_reproduces_the_plan(planned, tmp_path):
     # The a = b = α = 0 replay reproduces the plan's own tips (issue 6, item 2).
     plan_tips = np.array([s.tip_mm for s in plan.steps])
     assert np.abs(np.array(nominal["tips_mm"]) - plan_tips).max() <= 0.1
+    assert study["nominal_replay"]["reproduces_plan"]
     final_tip = plan_tips[-1]
     for row in rows:
         error = expected(row, final_tip)
