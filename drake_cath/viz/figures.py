@@ -6,15 +6,10 @@ The vessels are drawn as a shaded projection of the mesh (painter's algorithm: t
 far to near, Lambert-shaded by how squarely they face the viewer), so branches in front and
 behind read as in a radiograph's road map. Coordinates are the anatomy's frame A (mm).
 
-View axes. The bundled arches' frame A is anatomical (x patient left, y posterior, z superior):
-then the views are coronal (x–z, seen from the front) and sagittal (y–z, seen from the
-patient's left). For any other frame the vertical axis is the frame axis closest to the
-direction from the introducer to the target (superior, for femoral access to supra-aortic
-targets), pointing toward the target, and the two views are the projections onto it and each
-remaining axis.
+View axes (drake_cath.viz.views): coronal and sagittal when frame A is anatomical (the
+bundled arches), otherwise "up" toward the target from the introducer.
 """
 
-import dataclasses
 import math
 from pathlib import Path
 
@@ -29,9 +24,9 @@ from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
 from drake_cath.planning.plan_file import Plan  # noqa: E402
+from drake_cath.viz.views import View, anatomy_views  # noqa: E402
 
 MM = 1e-3
-AXIS_NAMES = "xyz"
 VESSEL_RGB = np.array([0.90, 0.55, 0.52])
 PATH_COLOUR = "#1f3a93"
 EXPLORED_COLOUR = "#555555"
@@ -41,55 +36,6 @@ START_COLOUR = "#000000"
 # Number at most this many steps; longer paths number every k-th step and the last.
 MAX_NUMBERED_STEPS = 24
 ROI_MARGIN_MM = 12.0
-
-
-@dataclasses.dataclass
-class View:
-    title: str
-    horizontal: int  # frame-A axis index
-    horizontal_sign: float
-    vertical: int
-    vertical_sign: float
-
-    @property
-    def depth(self) -> int:
-        return 3 - self.horizontal - self.vertical
-
-    def depth_sign(self) -> float:
-        """Sign of the depth axis that points away from the viewer (right-handed screen)."""
-        h, v = np.zeros(3), np.zeros(3)
-        h[self.horizontal], v[self.vertical] = self.horizontal_sign, self.vertical_sign
-        return float(np.cross(h, v)[self.depth] * -1.0)
-
-    def project(self, p_A_mm: np.ndarray) -> np.ndarray:
-        p = np.atleast_2d(p_A_mm)
-        return np.column_stack([self.horizontal_sign * p[:, self.horizontal],
-                                self.vertical_sign * p[:, self.vertical]])
-
-    def axis_label(self, index: int, sign: float, anatomical: bool) -> str:
-        name = f"{'−' if sign < 0 else ''}{AXIS_NAMES[index]}"
-        if anatomical:
-            meaning = {(0, 1): "patient left", (0, -1): "patient right", (1, 1): "posterior",
-                       (1, -1): "anterior", (2, 1): "superior", (2, -1): "inferior"}
-            return f"{name}: {meaning[(index, int(sign))]} (mm)"
-        return f"{name}$_A$ (mm)"
-
-
-def choose_views(start_A_mm, target_A_mm, anatomical: bool) -> list[View]:
-    if anatomical:
-        # Coronal from the front: patient left on the viewer's right (radiological convention).
-        return [View("coronal", 0, 1.0, 2, 1.0), View("sagittal", 1, 1.0, 2, 1.0)]
-    direction = np.asarray(target_A_mm, float) - np.asarray(start_A_mm, float)
-    vertical = int(np.argmax(np.abs(direction)))
-    sign = 1.0 if direction[vertical] >= 0 else -1.0
-    others = [i for i in range(3) if i != vertical]
-    return [View(f"view {i + 1}", h, 1.0, vertical, sign) for i, h in enumerate(others)]
-
-
-def is_anatomical_frame(anatomy) -> bool:
-    """The generated arches say so in their description (frame A: x left, y posterior, z up)."""
-    text = f"{getattr(anatomy.spec, 'description', '')}".lower()
-    return "x = patient left" in text and "z = superior" in text
 
 
 def world_to_anatomy_mm(anatomy, p_W_mm) -> np.ndarray:
@@ -202,8 +148,8 @@ def plot_plan(plan: Plan, anatomy, explored_tips_mm: np.ndarray, path, *,
                            + [a["center"] + s * a["radius_mm"]
                               for a in plan_A["avoid"] for s in (-1, 1)])
     lo, hi = _roi(key_points, vertices)
-    anatomical = is_anatomical_frame(anatomy)
-    views = choose_views(plan_A["start"][0], plan_A["target"][0], anatomical)
+    views = anatomy_views(anatomy, np.asarray(plan.start["point_mm"]) * MM,
+                          np.asarray(plan.goal["target_mm"]) * MM)
 
     spans = [(hi - lo)[v.horizontal] for v in views]
     width_in = 11.5
@@ -220,8 +166,8 @@ def plot_plan(plan: Plan, anatomy, explored_tips_mm: np.ndarray, path, *,
         ax.set_ylim(np.sort(box[:, 1]))
         ax.set_aspect("equal")
         ax.set_title(view.title, fontsize=11)
-        ax.set_xlabel(view.axis_label(view.horizontal, view.horizontal_sign, anatomical))
-        ax.set_ylabel(view.axis_label(view.vertical, view.vertical_sign, anatomical))
+        ax.set_xlabel(view.axis_label(view.horizontal, view.horizontal_sign))
+        ax.set_ylabel(view.axis_label(view.vertical, view.vertical_sign))
         ax.grid(True, lw=0.3, alpha=0.4, zorder=0)
         ax.tick_params(labelsize=8)
     result = plan.result or {}

@@ -19,13 +19,14 @@ from typing import Optional
 
 import numpy as np
 from pydrake.geometry import Meshcat, Rgba, Sphere
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 
 from drake_cath.planning.plan_file import Plan
 from drake_cath.statics import StaticsResult, TelescopingStatics
 from drake_cath.systems.diagram import (DEFAULT_STEP_DURATION_S, CatheterDiagram, build_diagram,
                                         make_meshcat)
+from drake_cath.viz.views import anatomy_views
 
 MM = 1e-3
 LAO_DEG = 30.0
@@ -103,26 +104,34 @@ def region_of_interest_W_m(plan: Plan) -> np.ndarray:
     return np.array([points.min(axis=0), points.max(axis=0)])
 
 
-def set_oblique_camera(meshcat: Meshcat, plan: Plan, lao_deg: float = LAO_DEG,
+def set_oblique_camera(meshcat: Meshcat, plan: Plan, anatomy, lao_deg: float = LAO_DEG,
                        margin: float = 1.25):
-    """Looks at the region of interest from the patient's left anterior oblique, anatomy z up."""
-    box = region_of_interest_W_m(plan)
-    center = box.mean(axis=0)
-    R_WA = np.asarray(plan.anatomy.get("X_WA", np.eye(4)), float)[:3, :3]
-    # Frame A: x = patient left, y = posterior, z = superior; anterior is -y.
-    a = math.radians(lao_deg)
-    toward_camera_W = R_WA @ np.array([math.sin(a), -math.cos(a), 0.0])
-    up_W = R_WA[:, 2]
-    right_W = np.cross(-toward_camera_W, up_W)
-    half = 0.5 * (box[1] - box[0])
-    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
-    offsets = corners * half
-    half_height = np.max(np.abs(offsets @ up_W))
-    half_width = np.max(np.abs(offsets @ right_W))
-    depth = np.max(np.abs(offsets @ toward_camera_W))
+    """Frames the region of interest in the front view (drake_cath.viz.views), turned by
+    `lao_deg` toward the patient's left when the anatomy's frame is anatomical (LAO).
+
+    Meshcat's camera keeps world +z up, so when the anatomy's "up" is another direction the
+    whole scene (/drake) is turned by R_DW, which takes the front view's right, toward-viewer
+    and up axes to +x, -y and +z of the display frame D."""
+    front = anatomy_views(anatomy, np.asarray(plan.start["point_mm"]) * MM,
+                          np.asarray(plan.goal["target_mm"]) * MM)[0]
+    R_WA = anatomy.X_WAp.rotation().matrix()
+    R_DW = np.vstack([R_WA @ front.right_A, -(R_WA @ front.toward_viewer_A), R_WA @ front.up_A])
+    meshcat.SetTransform("/drake", RigidTransform(RotationMatrix(R_DW), np.zeros(3)))
+    box_W = region_of_interest_W_m(plan)
+    corners_W = np.array([[box_W[i, 0], box_W[j, 1], box_W[k, 2]]
+                          for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+    corners_D = corners_W @ R_DW.T
+    center = corners_D.mean(axis=0)
+    a = math.radians(lao_deg) if front.anatomical else 0.0
+    toward_camera = np.array([math.sin(a), -math.cos(a), 0.0])
+    right = np.array([math.cos(a), math.sin(a), 0.0])
+    offsets = corners_D - center
+    half_height = np.max(np.abs(offsets[:, 2]))
+    half_width = np.max(np.abs(offsets @ right))
+    depth = np.max(np.abs(offsets @ toward_camera))
     tan_half = math.tan(math.radians(0.5 * CAMERA_FOV_DEG))
     distance = margin * max(half_height / tan_half, half_width / (tan_half * CAMERA_ASPECT))
-    meshcat.SetCameraPose(center + (distance + depth) * toward_camera_W, center)
+    meshcat.SetCameraPose(center + (distance + depth) * toward_camera, center)
 
 
 def style_scene(meshcat: Meshcat):
@@ -143,7 +152,7 @@ def write_replay(plan: Plan, anatomy, statics: TelescopingStatics, path, *,
     meshcat.DeleteRecording()
     style_scene(meshcat)
     add_goal_markers(meshcat, plan)
-    set_oblique_camera(meshcat, plan)
+    set_oblique_camera(meshcat, plan, anatomy)
     play_plan(plan, anatomy, statics, meshcat=meshcat, record=True,
               step_duration_s=step_duration_s)
     path.parent.mkdir(parents=True, exist_ok=True)
