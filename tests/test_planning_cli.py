@@ -140,3 +140,35 @@ def test_bundled_scenarios_load():
         assert s.anatomy_path().is_file() or "stEVE" in s.anatomy
         assert s.segment_length_mm == 1.25
         assert math.isclose(s.initial_insertion_mm[1] - s.initial_insertion_mm[0], 15.0)
+
+
+def _fast_solver_available() -> bool:
+    from drake_cath.planning.plan_bench import _fast_available
+    return _fast_available()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _fast_solver_available(), reason="the fast statics solver is not built")
+def test_guided_reaches_lcca_on_default_arch_without_entering_lsa(tmp_path):
+    scenario_path = ROOT / "models" / "scenarios" / "lcca_default.yaml"
+    out = tmp_path / "out"
+    assert main(["plan", "--scenario", str(scenario_path), "--out", str(out), "--solver", "fast",
+                 "--no-viz"]) == 0
+    plan = read_plan(out / "plan.json")
+    assert plan.result["reached"] and plan.result["tip_error_mm"] < 2.0
+    assert plan.extra["max_penetration_mm"] <= 0.05
+    from drake_cath.anatomy.anatomy import load_anatomy
+    from drake_cath.planning.run import with_overrides
+    scenario = with_overrides(load_scenario(scenario_path), solver="fast")
+    anatomy = load_anatomy(scenario.anatomy_path())
+    statics = build_statics(scenario, anatomy)
+    results = replay_steps(statics, *plan_controls(plan))
+    assert len(results) == len(plan.steps) and all(r.success for r in results)
+    lsa = next(a for a in anatomy.avoid if a.name == "LSA")
+    for step, r in zip(plan.steps, results):
+        assert np.linalg.norm(r.p_tip_W / MM - step.tip_mm) <= 0.1
+        nodes = r.p_W[: max(step.segments) + 1]
+        assert np.all(np.linalg.norm(nodes - lsa.center_W, axis=1) >= lsa.radius_m)
+        depth = anatomy.exact_signed_distance(nodes[1:])
+        radius = statics.problem(r.segments, r.rotations_rad).node_radius[1: len(nodes)]
+        assert np.min(depth - radius) >= -0.05 * MM

@@ -100,6 +100,9 @@ def test_guided_reaches_target_and_replay_reproduces_tips():
     path = result.path()
     assert np.linalg.norm(path[-1].tip_W - task.p_W_target) < task.tolerance_m
     assert path[0].segments == (4,) and path[0].parent == -1
+    # Every step of the (shortcut) plan is one primitive-sized move.
+    for a, b in zip(path, path[1:]):
+        assert planner.within_one_step(a, b) and a.key != b.key
     # The shapes along the path are those of a sequential replay from V(0).
     replay = replay_steps(statics, [n.segments for n in path], [n.rotations_rad for n in path])
     assert all(r.success for r in replay)

@@ -25,11 +25,16 @@ same, guided by the in-lumen geodesic distance g, which the anatomy alone define
   to advance at each angle, until the sweep finds a better route or reaches ±180°.
 - Steps come from the task and the tools (drake_cath.scenario.derived_steps): ΔM·l ≤ 2ε,
   so an advancing tip cannot step over the goal ball, and Δθ sweeps the pre-bent tip by ~ε.
+  A tip passing beside the ball (against the vessel wall) meets a shorter chord of it, so
+  within 2ε + ΔM·l of the target single-segment moves are tried first.
 - Each child is solved from its parent's shape (DIR_KIN), so every edge is a quasi-static
   move; a configuration already in the tree is not solved again.
 
 The search is deterministic (the seed is recorded but unused) and complete over the lattice
-of primitives within the travel, given the budget.
+of primitives within the travel, given the budget. Its tree path zig-zags where the search
+backed up; once the goal is reached the path is shortcut (Planner.shortcut): a stretch is
+replaced by one primitive-sized move when the rest, re-solved quasi-statically from there,
+still reaches the goal, so the plan stays a sequence of small, checked moves.
 """
 
 import heapq
@@ -46,6 +51,7 @@ LAG_WEIGHT = 0.5
 
 class GuidedSearch(Planner):
     mode = "guided"
+    shorten = True
 
     def __init__(self, *args, geodesic: GeodesicField, **kwargs):
         super().__init__(*args, **kwargs)
@@ -73,11 +79,19 @@ class GuidedSearch(Planner):
         actuated = list(space.actuated)
         segments, rotations = list(node.segments), list(node.rotations_rad)
         moves = []
-        if len(actuated) > 1:
-            moves.append(([m + space.step_segments if j in actuated else m
-                           for j, m in enumerate(segments)], rotations, False))
-        for j in actuated:
-            moves.append((_shifted(segments, j, space.step_segments), rotations, False))
+        # Near the goal the tip may pass beside the ball, where the chord inside it is
+        # shorter than ΔM·l: there single-segment moves come first.
+        near = node.distance_m < 2 * self.task.tolerance_m + space.step_segments * self.statics.l
+        for step in ((1, space.step_segments) if near and space.step_segments > 1
+                     else (space.step_segments,)):
+            if len(actuated) > 1:
+                moves.append(([m + step if j in actuated else m
+                               for j, m in enumerate(segments)], rotations, False))
+            for j in actuated:
+                moves.append((_shifted(segments, j, step), rotations, False))
+            if step == 1:
+                for j in actuated:
+                    moves.append((_shifted(segments, j, -1), rotations, False))
         lead = self.leading_tool(node)
         steerable = [j for j in actuated if _has_prebend(self.statics.tools[j])
                      and segments[j] == segments[lead]]

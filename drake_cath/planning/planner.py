@@ -148,6 +148,9 @@ class PlanningResult:
     goal: Optional[Node]
     planning_s: float
     stop_reason: str
+    # The plan after shortcutting the tree path (guided mode), and the solves that cost.
+    shortened: Optional[list[Node]] = None
+    shortcut_solves: int = 0
 
     @property
     def explored(self) -> int:
@@ -162,7 +165,10 @@ class PlanningResult:
         return min(self.nodes, key=lambda n: n.distance_m)
 
     def path(self, node: Optional[Node] = None) -> list[Node]:
-        """V(0) ... node (the goal, else the node nearest the target)."""
+        """The plan: V(0) ... the goal (shortcut if it was), else the node nearest the target;
+        with `node`, the tree path to it."""
+        if node is None and self.shortened is not None:
+            return self.shortened
         node = node or self.goal or self.best
         path = [node]
         while path[-1].parent >= 0:
@@ -223,6 +229,18 @@ class Planner:
         d = self.task.exact_signed_distance(result.p_W[1:])
         return float(max(0.0, np.max(problem.node_radius[1:] - d)))
 
+    def check(self, result: StaticsResult, segments) -> tuple[str, float]:
+        """(why the shape is rejected, or ""; its exact-mesh penetration)."""
+        if not result.success:
+            return f"statics failed: {result.status}", 0.0
+        region = self.task.entered_avoid(result.p_W[: max(segments) + 1])
+        if region is not None:
+            return f"entered {region}", 0.0
+        penetration = self.penetration_m(result)
+        if penetration > MAX_PENETRATION_M:
+            return f"exact-mesh penetration {penetration / MM:.3f} mm", penetration
+        return "", penetration
+
     def dir_kin(self, parent: Optional[Node], segments, rotations) -> Optional[Node]:
         """Solves V from the parent's shape; returns the new node, or None if rejected."""
         segments, rotations = tuple(int(m) for m in segments), tuple(rotations)
@@ -230,18 +248,7 @@ class Planner:
         result = self.statics.solve(list(segments), list(rotations), warm_start=warm)
         parent_index = parent.index if parent is not None else -1
         self.tried.add((parent_index, (segments, rotations)))
-        reason = ""
-        penetration = 0.0
-        if not result.success:
-            reason = f"statics failed: {result.status}"
-        else:
-            region = self.task.entered_avoid(result.p_W[: max(segments) + 1])
-            if region is not None:
-                reason = f"entered {region}"
-            else:
-                penetration = self.penetration_m(result)
-                if penetration > MAX_PENETRATION_M:
-                    reason = f"exact-mesh penetration {penetration / MM:.3f} mm"
+        reason, penetration = self.check(result, segments)
         tip = result.p_tip_W if result.success else None
         attempt = Attempt(parent_index, segments, rotations, not reason, reason,
                           None if tip is None else tip.copy())
@@ -275,11 +282,60 @@ class Planner:
     def search(self):
         raise NotImplementedError
 
+    # ---- shortcutting ------------------------------------------------------------------
+
+    shorten = False  # a mode sets it to shortcut its tree path once the goal is reached
+
+    def within_one_step(self, a: Node, b: Node) -> bool:
+        space = self.space
+        return all(abs(x - y) <= space.step_segments for x, y in zip(a.segments, b.segments)) \
+            and all(abs(x - y) <= space.step_rotation_rad + 1e-9
+                    for x, y in zip(a.rotations_rad, b.rotations_rad))
+
+    def replay_from(self, start: Node, keys) -> tuple[Optional[list[Node]], int]:
+        """The configurations `keys` solved in turn from `start`'s shape, as new nodes (not
+        in the tree), or None if any is rejected or the last misses the goal."""
+        out, previous = [], start
+        for k, (segments, rotations) in enumerate(keys):
+            result = self.statics.solve(list(segments), list(rotations),
+                                        warm_start=previous.result)
+            reason, penetration = self.check(result, segments)
+            if reason:
+                return None, k + 1
+            distance = float(np.linalg.norm(result.p_tip_W - self.task.p_W_target))
+            previous = Node(-1, -1, tuple(segments), tuple(rotations), result, distance,
+                            penetration, previous.depth + 1)
+            out.append(previous)
+        return (out if out and out[-1].distance_m < self.task.tolerance_m else None), len(keys)
+
+    def shortcut(self, path: list[Node]) -> tuple[list[Node], int]:
+        """Greedily replaces a stretch of the path by one primitive-sized move (each tool's
+        insertion and rotation change by at most ΔM and Δθ), keeping a change only if the
+        rest of the plan, re-solved from there, still avoids every region and ends within ε.
+        The time budget bounds it."""
+        nodes, solves, i = list(path), 0, 0
+        while i < len(nodes) - 2 and self.elapsed_s() < self.time_budget_s:
+            for j in range(len(nodes) - 1, i + 1, -1):
+                if not self.within_one_step(nodes[i], nodes[j]):
+                    continue
+                tail, cost = self.replay_from(nodes[i], [n.key for n in nodes[j:]])
+                solves += cost
+                if tail is not None:
+                    nodes = nodes[: i + 1] + tail
+                    break
+            i += 1
+        return nodes, solves
+
     def plan(self) -> PlanningResult:
         self._start = time.perf_counter()
         self.search()
-        return PlanningResult(self.nodes, self.attempts, self.goal, self.elapsed_s(),
-                              self.stop_reason())
+        stop = self.stop_reason()
+        shortened, solves = None, 0
+        if self.goal is not None and self.shorten:
+            tree_path = PlanningResult(self.nodes, self.attempts, self.goal, 0.0, stop).path()
+            shortened, solves = self.shortcut(tree_path)
+        return PlanningResult(self.nodes, self.attempts, self.goal, self.elapsed_s(), stop,
+                              shortened, solves)
 
 
 def replay_steps(statics: TelescopingStatics, segments: Sequence[Sequence[int]],

@@ -132,6 +132,8 @@ def make_plan(scenario: Scenario, anatomy, tools, statics, task: Task, space: Se
         result={"reached": result.reached, "tip_error_mm": round(end.distance_m / MM, 6),
                 "explored": result.explored, "planning_s": round(result.planning_s, 3),
                 "tree_nodes": len(result.nodes), "stop_reason": result.stop_reason,
+                "tree_path_steps": len(result.path(result.goal or result.best)),
+                "shortcut_solves": result.shortcut_solves,
                 "best_tip_distance_mm": round(result.best.distance_m / MM, 6)},
         provenance={"version": drake_cath.__version__, "seed": scenario.planner.seed,
                     "solver": statics.solver_name, "mode": scenario.planner.mode,
@@ -149,7 +151,7 @@ def make_plan(scenario: Scenario, anatomy, tools, statics, task: Task, space: Se
 def tree_dict(result: PlanningResult, plan: Plan) -> dict:
     """The explored tree: every node kept, and every configuration tried (with why it was
     rejected), in mm and degrees."""
-    path = {n.index for n in result.path()}
+    path = {n.index for n in result.path(result.goal or result.best)}
     return {
         "format": "drake_cath.tree/1",
         "units": {"length": "mm", "angle": "deg"},
