@@ -145,8 +145,9 @@ def _explain_failure(outcome, out: Path):
             f"'{statics.tools[0].name}' can be inserted at most {reach_mm:.1f} mm: give it more "
             f"travel (scenario 'travel_mm') or start it deeper ('initial_insertion_mm')."
             if straight_mm > reach_mm else
-            " Raise planner.max_explored / time_budget_s, try --mode guided, or check that the "
-            "tools can enter the target vessel.")
+            " Raise planner.max_explored / time_budget_s"
+            + (", try --mode guided" if outcome.mode == "paper" else "")
+            + ", or check that the tools can enter the target vessel.")
     print(f"drake-cath plan: target not reached: best tip distance {r.best.distance_m / MM:.2f} mm"
           f" (tolerance {outcome.task.tolerance_m / MM:.2f} mm) after {r.explored} explored "
           f"configurations ({r.stop_reason}); the explored tree is saved in {out / 'tree.json'} "
