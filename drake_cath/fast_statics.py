@@ -21,6 +21,7 @@ than a segment length is refused outright: no shape can satisfy the wall there.
 
 import dataclasses
 import time
+import weakref
 from typing import Optional
 
 import numpy as np
@@ -70,9 +71,11 @@ def _single_threaded_blas():
 
 
 class CompiledSmoothLumen:
-    """The anatomy's smooth lumen (anatomy.SmoothLumen over sdf.SmoothSignedDistance),
-    evaluated by the compiled tricubic kernel: the same B-spline and the same numbers as
-    the numpy evaluation, ~10x cheaper for the few dozen points of one chain."""
+    """The anatomy's smooth lumen (anatomy.SmoothLumen over sdf.SmoothSignedDistance,
+    including its optional fine correction level), evaluated by the compiled tricubic
+    kernel: the same B-splines and the same numbers as the numpy evaluation, several times
+    cheaper for the few dozen points of one chain. `wrap` checks that on probe points once
+    per field and otherwise keeps the lumen's own evaluation."""
 
     def __init__(self, lumen):
         self.lumen = lumen
@@ -80,6 +83,7 @@ class CompiledSmoothLumen:
         self.R_WA, self.p_WA = lumen.R_WA, lumen.p_WA
         self.coeffs = field.coeffs.reshape(-1)
         self.size = field.brick + 3
+        self.fine_lookup = getattr(field, "fine_lookup", None)
 
     @classmethod
     def wrap(cls, lumen):
@@ -89,7 +93,28 @@ class CompiledSmoothLumen:
         if field is None or not hasattr(lumen, "R_WA") or not all(
                 hasattr(field, name) for name in needed):
             return lumen
-        return cls(lumen)
+        verified = _VERIFIED.get(field)
+        compiled = cls(lumen)
+        if verified is None:
+            verified = _VERIFIED[field] = compiled._agrees_on_probes()
+        return compiled if verified else lumen
+
+    def _agrees_on_probes(self) -> bool:
+        f = self.field
+        rng = np.random.default_rng(0)
+        p_A = f.origin + rng.uniform(0, 1, (400, 3)) * (f.box_hi - f.origin)
+        p_W = p_A @ self.R_WA.T + self.p_WA
+        try:
+            d, g = self.lumen.signed_distance(p_W)
+            d_c, g_c = self.signed_distance(p_W)
+            H = self.lumen.signed_distance_hessian(p_W)
+            H_c = self.signed_distance_hessian(p_W)
+        except (AttributeError, TypeError, ValueError, IndexError):
+            return False
+        scale = max(1.0, float(np.max(np.abs(H))))
+        return bool(np.allclose(d_c, d, rtol=0, atol=1e-13) and
+                    np.allclose(g_c, g, rtol=0, atol=1e-10) and
+                    np.allclose(H_c, H, rtol=0, atol=1e-9 * scale))
 
     def _evaluate(self, p_W, want_hessian):
         f = self.field
@@ -105,6 +130,14 @@ class CompiledSmoothLumen:
         base = ids * f._strides[0] * self.size + (cell - brick * f.brick) @ f._strides
         d, g, H = fk.tricubic(self.coeffs, np.where(fine, base, 0), self.size, u - cell, f.h,
                               want_hessian)
+        if self.fine_lookup is not None and fine.any():
+            mask, fine_base, t = self.fine_lookup(u, cell, brick, ids)
+            if mask.any():
+                df, gf, Hf = fk.tricubic(f.fine_flat, fine_base, f.fine_size, t, f.h_fine,
+                                         want_hessian)
+                d[mask] += df
+                g[mask] += gf
+                H[mask] += Hf
         if not fine.all():
             d[~fine], g[~fine] = f._conservative(p[~fine])
             H[~fine] = 0.0
@@ -117,6 +150,9 @@ class CompiledSmoothLumen:
     def signed_distance_hessian(self, p_W):
         H = self._evaluate(p_W, True)[2]
         return self.R_WA @ H @ self.R_WA.T
+
+
+_VERIFIED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
 class _Point:
