@@ -117,30 +117,42 @@ def plot_axes(rows, out_path: Path, title: str, tolerance_mm: float):
         r = tolerance_range(rows, axis)
         if r is not None:
             ax.axvspan(r[0], r[1], color="tab:green", alpha=0.12, label="tolerance range")
-        for ok, color, marker, label in ((True, "tab:green", "o", "success"),
-                                         (False, "tab:red", "x", "failure")):
-            pts = [(x[axis], _error(x)) for x in line if x["success"] == ok]
+        for kind, color, marker in (("success", "tab:green", "o"), ("stalled", "tab:orange", "v"),
+                                    ("entered", "tab:red", "x"), ("other", "tab:gray", "s")):
+            pts = [(x[axis], _error(x)) for x in line if _plot_kind(x) == kind]
             if pts:
-                ax.plot(*zip(*pts), marker, color=color, label=label)
+                ax.plot(*zip(*pts), marker, color=color, ls="none",
+                        label={"entered": "entered an avoid region",
+                               "other": "no final tip (start outside, solver, crash)"}
+                        .get(kind, kind))
         ax.axhline(tolerance_mm, color="k", lw=0.8, ls="--", label="target tolerance")
         lo, hi = PAPER_RANGES[axis]
         ax.axvline(lo, color="tab:blue", lw=0.8, ls=":")
         ax.axvline(hi, color="tab:blue", lw=0.8, ls=":", label="paper's range")
         ax.set_xlabel(AXIS_LABELS[axis])
         ax.set_ylabel("final tip error (mm)")
-        ax.set_yscale("symlog", linthresh=1.0)
-    axes[0][0].legend(fontsize=7, loc="upper left")
-    fig.suptitle(title + "  (× at the top: no final tip — start outside lumen or solver failed)",
-                 fontsize=9)
+        ax.set_yscale("log")
+        ax.set_ylim(0.05, 500.0)
+    axes[0][0].legend(fontsize=6, loc="lower left")
+    fig.suptitle(title + ": final tip error per one-axis grid point", fontsize=9)
     fig.tight_layout()
     fig.savefig(out_path, dpi=120)
     plt.close(fig)
     return out_path
 
 
+def _plot_kind(row) -> str:
+    if row["success"]:
+        return "success"
+    if row["tip_error_mm"] is None:
+        return "other"
+    return "entered" if row["failure"].startswith("entered") else "stalled" \
+        if row["failure"].startswith("stalled") else "other"
+
+
 def _error(row) -> float:
     # Points without a final tip are drawn at the top of the plot.
-    return row["tip_error_mm"] if row["tip_error_mm"] is not None else 300.0
+    return max(0.06, row["tip_error_mm"]) if row["tip_error_mm"] is not None else 300.0
 
 
 def plot_heatmaps(rows, out_path: Path, title: str):
