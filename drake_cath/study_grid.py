@@ -96,8 +96,9 @@ class PerturbationFrame:
 @dataclasses.dataclass
 class RobustSettings:
     # The perturbations [a_mm, b_mm, alpha_deg] a robust plan must work in, besides the
-    # nominal anatomy. Empty (the default): the first failing one-axis grid point beyond each
-    # end of the nominal plan's tolerance range, i.e. where the nominal plan just fails.
+    # nominal anatomy. Empty (the default): on the a and α axes, the ends of the nominal
+    # plan's tolerance ranges and the first failing grid points beyond them
+    # (drake_cath.planning.robust.adaptive_samples).
     samples: list[list[float]] = dataclasses.field(default_factory=list)
     # Explored-configuration budget of the robust planner (each costs 1 + len(samples)
     # solves); null keeps the scenario's.

@@ -208,3 +208,27 @@ def test_robust_plan_works_where_the_nominal_fails(planned, tmp_path):
                                                          spec.frame))
         assert replay_point(world, shifted)["success"] is works
         assert replay_point(world, GridPoint(0.0, 0.0, 0.0, "nominal"))["success"]
+
+
+SHARED = REPO.parent / "shared" / "anatomy" / "stEVE_dualdevicenav"
+
+
+@pytest.mark.skipif(not SHARED.is_dir(), reason="needs ../shared/anatomy (the stEVE tree)")
+def test_steve_needs_its_own_frame(tmp_path, capsys):
+    """The stEVE tree's x runs toward the feet: the default (LPS) frame is refused, its grid
+    file's frame is accepted and puts +b along -x."""
+    from drake_cath.scenario import load_scenario
+    from drake_cath.study_replay import plan_from_controls
+    scenario = REPO / "models" / "scenarios" / "lcca_steve.yaml"
+    s = load_scenario(scenario)
+    plan = tmp_path / "v0.json"
+    plan_from_controls(s, [s.initial_segments()], [[0.0] * len(s.tools)], plan)
+    assert run_study(scenario, plan, tmp_path / "a", "--axis-range", "b_mm=0:0:1") == 2
+    assert "models/studies/steve_grid.yaml" in capsys.readouterr().err
+    grid = REPO / "models" / "studies" / "steve_grid.yaml"
+    assert run_study(scenario, plan, tmp_path / "b", "--grid", str(grid), "--axis-range",
+                     "b_mm=0:2.5:2.5", "--workers", "1") == 0
+    study = json.loads((tmp_path / "b" / "study.json").read_text())
+    assert study["frame"]["axial_A"] == [-1.0, 0.0, 0.0]
+    assert study["frame"]["normal_A"] == [0.0, 0.0, 1.0]
+    assert study["nominal_replay"]["reproduces_plan"]

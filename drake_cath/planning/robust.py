@@ -16,8 +16,9 @@ drake_cath.planning.guided.GuidedSearch) without changing them: the mixin overri
 them) and, under `robust`, the samples and the worst tip error over them.
 
 Samples: the grid spec's `robust.samples` ([a_mm, b_mm, alpha_deg] each), or, when that list
-is empty and a nominal study exists, the first failing one-axis grid point beyond each end of
-the nominal plan's tolerance range: the perturbations the nominal plan just fails.
+is empty and a nominal study exists, `adaptive_samples`: on the lateral and rotation axes,
+the ends of the nominal plan's tolerance ranges (to keep them) and the first failing grid
+point beyond each end (to widen them).
 """
 
 import dataclasses
@@ -102,26 +103,32 @@ def _penetration_m(sample: Sample, result) -> float:
     return float(max(0.0, np.max(problem.node_radius[1:] - d)))
 
 
-def adaptive_samples(rows) -> list[list[float]]:
-    """The first failing one-axis point beyond each end of the nominal tolerance range."""
+def adaptive_samples(rows, axes=("a_mm", "alpha_deg")) -> list[list[float]]:
+    """Where the nominal plan's one-axis tolerance ranges end: each non-zero end of a range
+    (to keep it) and the first failing grid point beyond each end (to widen it).
+
+    Only the lateral and rotation axes by default. An axial shift moves the target along
+    the insertion direction while an open-loop tip stays where the insertion put it in the
+    world, so whatever the plan its b range spans about 2ε (ε the target tolerance):
+    samples on both sides of a range that is already that wide cannot all be met."""
     from drake_cath.study_grid import AXES
     from drake_cath.study_report import axis_rows, tolerance_range
     samples = []
     for i, axis in enumerate(AXES):
         line = axis_rows(rows, axis)
-        if len(line) < 2:
-            continue
         r = tolerance_range(rows, axis)
-        if r is None:
+        if axis not in axes or len(line) < 2 or r is None:
             continue
         lo, hi = r[0], r[1]
         below = [x[axis] for x in line if x[axis] < lo]
         above = [x[axis] for x in line if x[axis] > hi]
-        for values, pick in ((below, max), (above, min)):
-            if values:
-                sample = [0.0, 0.0, 0.0]
-                sample[i] = pick(values)
-                samples.append(sample)
+        wanted = [v for v in (lo, hi) if abs(v) > 1e-9]
+        wanted += [max(below)] if below else []
+        wanted += [min(above)] if above else []
+        for value in sorted(wanted):
+            sample = [0.0, 0.0, 0.0]
+            sample[i] = float(value)
+            samples.append(sample)
     return samples
 
 
@@ -152,7 +159,7 @@ def plan_robust(scenario_path, spec, out_path, *, solver=None, nominal_plan=None
     source = "grid spec robust.samples"
     if not chosen and nominal_rows is not None:
         chosen, source = adaptive_samples(nominal_rows), \
-            "first failures beyond the nominal plan's tolerance ranges"
+            "ends of the nominal plan's a and α ranges and the first failures beyond them"
     if not chosen:
         raise PlanningError("robust mode has no perturbations to plan against: give "
                             "robust.samples in the grid spec (or study a nominal plan first).")
