@@ -228,8 +228,8 @@ class SqpSolver:
         active walls: a constrained equilibrium is a minimum on the wall, not across it, so
         H itself can be indefinite along the wall normals (the field's facet-scale curvature
         times a large contact force), and this term leaves the QP step unchanged while the
-        active set holds. The last ρ that worked is tried first. Then, far from any
-        equilibrium, by a diagonal shift."""
+        active set holds. The last ρ that worked is tried first. Then, if that is not
+        enough, by flipping the negative eigenvalues. Returns (L, ρ ≥ 0 or λ_min < 0)."""
         active = np.flatnonzero(lam > 0)
         if self._rho == 0.0 or len(active) == 0:
             L, info = dpotrf(H, lower=1, clean=1)
@@ -239,19 +239,24 @@ class SqpSolver:
             A = pt.jacobian(active, self.l)
             AtA = A.T @ A
             rho = self._rho or 1.0 / max(1.0, float(np.max(np.diag(AtA))))
-            for _ in range(8):
+            for _ in range(5):
                 L, info = dpotrf(H + rho * AtA, lower=1, clean=1)
                 if info == 0:
                     self._rho = rho
                     return L, rho
                 rho *= 10.0
+            rho /= 10.0
+        # Negative curvature along the wall (a wire pressed onto a convex edge of the
+        # field, a tip about to snap over): flip the negative eigenvalues, which keeps the
+        # Newton step in every other direction (a diagonal shift would shrink it).
         self._rho = 0.0
-        tau = 1e-6 * np.max(np.abs(np.diag(H)))
-        for _ in range(40):
-            L, info = dpotrf(H + tau * np.eye(len(H)), lower=1, clean=1)
-            if info == 0:
-                return L, -tau
-            tau *= 10.0
+        Hm = H + rho * AtA if len(active) else H
+        values, vectors = np.linalg.eigh(Hm)
+        floor = 1e-8 * max(1.0, float(np.max(np.abs(values))))
+        modified = (vectors * np.maximum(np.abs(values), floor)) @ vectors.T
+        L, info = dpotrf(0.5 * (modified + modified.T), lower=1, clean=1)
+        if info == 0:
+            return L, min(float(np.min(values)), -floor)  # < 0: not the exact Hessian
         raise FloatingPointError("the Lagrangian Hessian could not be made positive definite")
 
     def _solve_qp(self, pt: _Point, L, lam0):
