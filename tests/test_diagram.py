@@ -229,3 +229,30 @@ def test_stepper_driver_slot_receives_the_source_ports(setup):
     for k, v in driver.seen:
         np.testing.assert_array_equal(v, expected[k])
     assert station.diagram.GetOutputPort("step_done").Eval(simulator.get_context())[0] == 4
+
+
+def test_real_stepper_driver_executes_the_replayed_plan(setup, tmp_path):
+    """The actuation StepperDriver (simulated GRBL controller on a pty) in the same diagram
+    that solves and draws the plan: the machine ends where the plan's last step puts it."""
+    stepper = pytest.importorskip("drake_cath.actuation.stepper_driver")
+    from drake_cath.actuation.mechanism import load_mechanism
+    anatomy, statics, _ = setup
+    # The paper's robot drives the guidewire only: the catheter stays at V(0).
+    plan = scripted_plan(anatomy, statics, [([10, 10], [0.0, 0.0]), ([14, 10], [0.0, 0.0]),
+                                            ([14, 10], [30.0, 0.0]), ([18, 10], [30.0, 0.0])])
+    driver = stepper.StepperDriver(plan, load_mechanism(ROOT / "hardware/paper_actuator.yaml"),
+                                   simulator_time_scale=0.02, period_s=STEP_S / 2,
+                                   log_path=tmp_path / "run.jsonl")
+    station = build_diagram(plan, statics, anatomy, step_duration_s=STEP_S, stepper_driver=driver)
+    simulator = Simulator(station.diagram)
+    try:
+        simulator.AdvanceTo(len(plan.steps) * STEP_S)
+        context = simulator.get_context()
+        assert station.diagram.GetOutputPort("step_done").Eval(context)[0] == 3
+        measured = station.diagram.GetOutputPort("measured_configuration_m_rad").Eval(context)
+        assert measured[0] == pytest.approx(18 * 1.25 * MM, abs=1e-9)
+        assert abs(measured[1] - math.radians(30.0)) <= math.radians(0.375)  # one microstep
+        np.testing.assert_allclose(station.diagram.GetOutputPort("tip_position_W_m").Eval(context),
+                                   np.array(plan.steps[-1].tip_mm) * MM, atol=1e-12)
+    finally:
+        driver.close()

@@ -10,7 +10,6 @@ View axes (drake_cath.viz.views): coronal and sagittal when frame A is anatomica
 bundled arches), otherwise "up" toward the target from the introducer.
 """
 
-import math
 from pathlib import Path
 
 import matplotlib
@@ -67,14 +66,22 @@ def draw_vessels(ax, view: View, vertices_A_mm, faces, lo, hi):
                                      linewidths=0.15, zorder=1, rasterized=True))
 
 
-def _number_steps(count: int) -> list[int]:
-    if count <= MAX_NUMBERED_STEPS:
-        return list(range(count))
-    every = math.ceil(count / MAX_NUMBERED_STEPS)
-    return sorted(set(range(0, count, every)) | {count - 1})
+def _number_steps(tips_2d: np.ndarray, min_separation: float) -> list[int]:
+    """Steps to label: the last and the first, then every step whose label would not crowd an
+    earlier one (at most MAX_NUMBERED_STEPS)."""
+    count = len(tips_2d)
+    chosen = [count - 1] + ([0] if count > 1 else [])
+    for k in range(1, count - 1):
+        if len(chosen) >= MAX_NUMBERED_STEPS:
+            break
+        if np.min(np.linalg.norm(tips_2d[chosen] - tips_2d[k], axis=1)) >= min_separation:
+            chosen.append(k)
+    return sorted(chosen)
 
 
-def draw_plan(ax, view: View, plan_A: dict, explored_A_mm: np.ndarray, final_shape_A_mm=None):
+def draw_plan(ax, view: View, plan_A: dict, explored_A_mm: np.ndarray, final_shape_A_mm=None,
+              label_separation: float = 3.0):
+    """label_separation: the closest two step numbers may sit (mm in the view)."""
     outline = [patheffects.withStroke(linewidth=2.2, foreground="white")]
     if len(explored_A_mm):
         e = view.project(explored_A_mm)
@@ -102,7 +109,7 @@ def draw_plan(ax, view: View, plan_A: dict, explored_A_mm: np.ndarray, final_sha
             path_effects=outline)
     ax.plot(tips[:, 0], tips[:, 1], "o", color=PATH_COLOUR, ms=3.5, mec="white", mew=0.6,
             zorder=6.5)
-    for k in _number_steps(len(tips)):
+    for k in _number_steps(tips, label_separation):
         ax.annotate(str(k + 1), tips[k], xytext=(7, 5), textcoords="offset points", fontsize=7,
                     color=PATH_COLOUR, ha="center", va="center", zorder=9,
                     bbox=dict(boxstyle="circle,pad=0.15", fc="white", ec=PATH_COLOUR, lw=0.7))
@@ -160,8 +167,9 @@ def plot_plan(plan: Plan, anatomy, explored_tips_mm: np.ndarray, path, *,
                              layout="constrained")
     for ax, view in zip(axes, views):
         draw_vessels(ax, view, vertices, faces, lo, hi)
-        draw_plan(ax, view, plan_A, explored_A, shape_A)
         box = view.project(np.array([lo, hi]))
+        draw_plan(ax, view, plan_A, explored_A, shape_A,
+                  label_separation=0.024 * np.max(np.abs(box[1] - box[0])))
         ax.set_xlim(np.sort(box[:, 0]))
         ax.set_ylim(np.sort(box[:, 1]))
         ax.set_aspect("equal")

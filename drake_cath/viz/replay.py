@@ -14,6 +14,7 @@ in angiography) framing the start, the target and the path.
 
 import dataclasses
 import math
+import warnings
 from pathlib import Path
 from typing import Optional
 
@@ -30,6 +31,8 @@ from drake_cath.viz.views import anatomy_views
 
 MM = 1e-3
 LAO_DEG = 30.0
+# A replay must land on the plan's recorded tips (the plan is a sequence of warm-started solves).
+TIP_AGREEMENT_MM = 0.1
 # Three.js's default perspective camera in Meshcat: vertical field of view.
 CAMERA_FOV_DEG = 75.0
 CAMERA_ASPECT = 4.0 / 3.0
@@ -153,8 +156,15 @@ def write_replay(plan: Plan, anatomy, statics: TelescopingStatics, path, *,
     style_scene(meshcat)
     add_goal_markers(meshcat, plan)
     set_oblique_camera(meshcat, plan, anatomy)
-    play_plan(plan, anatomy, statics, meshcat=meshcat, record=True,
-              step_duration_s=step_duration_s)
+    playback = play_plan(plan, anatomy, statics, meshcat=meshcat, record=True,
+                         step_duration_s=step_duration_s)
+    deviation = playback.tip_deviation_mm(plan)
+    if deviation.max() > TIP_AGREEMENT_MM:
+        k = int(np.argmax(deviation))
+        warnings.warn(f"the replay's tip differs from the plan's recorded tip by "
+                      f"{deviation[k]:.3f} mm at step {k + 1} (> {TIP_AGREEMENT_MM} mm): the "
+                      "statics replaying the plan is not the one that planned it (tools, anatomy, "
+                      "solver or segment length differ).", stacklevel=2)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(meshcat.StaticHtml())
     return path
