@@ -16,7 +16,8 @@ same, guided by the in-lumen geodesic distance g, which the anatomy alone define
   tool h = g(tip).
 - Primitives, tried lazily one solve at a time in the order a clinician would: advance the
   actuated tools together (a leading catheter keeps its lead), advance each alone
-  (innermost first), rotate the leading pre-bent tool by ±Δθ, retract each. Rotating a tool
+  (innermost first), rotate the leading pre-bent tool by ±Δθ (first the way that swings
+  its curve toward -∇g across the tip, where the route goes), retract each. Rotating a tool
   without a pre-bend, or one whose curve is inside another tool, hardly moves anything, so
   it is not tried.
 - A rotation child inherits its parent's priority when it is worse: a tip turning toward a
@@ -43,6 +44,7 @@ import math
 
 import numpy as np
 
+from drake_cath.kinematics import rotation_about_z
 from drake_cath.planning.geodesic import GeodesicField
 from drake_cath.planning.planner import Node, Planner
 
@@ -96,7 +98,8 @@ class GuidedSearch(Planner):
         steerable = [j for j in actuated if _has_prebend(self.statics.tools[j])
                      and segments[j] == segments[lead]]
         for j in steerable:
-            for sign in (+1, -1):
+            first = self.aim_sign(node, j)
+            for sign in (first, -first):
                 moves.append((segments, _shifted(rotations, j, sign * space.step_rotation_rad),
                               True))
         for j in actuated:
@@ -107,6 +110,22 @@ class GuidedSearch(Planner):
             if key == node.key or any(not lo - 1e-9 <= x <= hi + 1e-9 for x in t):
                 continue
             yield key, is_rotation
+
+    def aim_sign(self, node: Node, j: int) -> int:
+        """+1 or -1: which way to turn tool j so its tip's curve swings toward the way down
+        the geodesic (-∇g, across the tip's tangent), which is where the route goes."""
+        k = node.segments[j]
+        p, R = node.result.p_W[k], node.result.R_W[k]
+        h = self.geodesic.spacing_m
+        offsets = np.vstack([np.eye(3), -np.eye(3)]) * h
+        g = self.geodesic(p + offsets)
+        if not np.all(np.isfinite(g)):
+            return +1
+        descent = -(g[:3] - g[3:]) / (2 * h)
+        tangent = R[:, 2]
+        descent -= tangent * (tangent @ descent)
+        bend = R @ rotation_about_z(node.rotations_rad[j])[:, 0]
+        return +1 if tangent @ np.cross(bend, descent) >= 0 else -1
 
     def _push(self, node: Node, priority: float):
         self._priority[node.index] = priority

@@ -8,7 +8,8 @@
 # Changed, and why:
 # - Start depth. This arch's introducer sits 80 mm below the LSA, not at the paper
 #   phantom's: the LCCA target is ~121 mm away along the lumen, beyond 12.5 + 100 mm of wire.
-#   The wire starts 30 mm in (still straight in the descending aorta, no contact).
+#   The wire starts 30 mm in (still straight in the descending aorta, no contact). Bovine:
+#   the LCCA leaves the BCA trunk, ~144 mm along the lumen, so the wire starts 40 mm in.
 # - Catheter. Pushed alone, the stiff wire rides the descending aorta's axis into the LSA at
 #   every rotation (measured at 0, ±45, ±90, ±135, 180 deg); an angled 5 Fr catheter leading
 #   the wire by its 15 mm curve passes under the LSA. So tool 2 is the angled catheter, 15 mm
@@ -17,7 +18,7 @@ name: lcca_bovine
 anatomy: ../anatomy/arch_bovine.yaml
 tools: [radifocus_glidewire_035, vertebral_catheter_5f]
 segment_length_mm: 1.25
-initial_insertion_mm: [30.0, 45.0]
+initial_insertion_mm: [40.0, 55.0]
 initial_rotation_deg: [0.0, 0.0]
 planner:
   mode: guided
@@ -29,4 +30,4 @@ planner:
   step_rotation_deg: null
   actuated_tools: [radifocus_glidewire_035, vertebral_catheter_5f]
 statics:
-  solver: snopt
+  solver: fast  # the SQP path (drake_cath.fast_statics); snopt and ipopt are the references

@@ -29,4 +29,4 @@ planner:
   step_rotation_deg: null
   actuated_tools: [radifocus_glidewire_035, vertebral_catheter_5f]
 statics:
-  solver: snopt
+  solver: fast  # the SQP path (drake_cath.fast_statics); snopt and ipopt are the references
