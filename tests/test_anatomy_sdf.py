@@ -75,12 +75,17 @@ def test_matches_the_exact_distance_near_the_wall(tmp_path, cache):
     assert anatomy.lumen.covers(p).all()
     d, grad = anatomy.lumen.signed_distance(p)
     error = np.abs(d - anatomy.exact_signed_distance(p))
-    # Along the tube (the 48-gon's edges turn the normal by |Δn| = 0.13) the target holds.
-    # Near the end caps' 90° rims (|Δn| = √2), the kink law of sdf.py bounds it instead.
+    # Along the tube the 48-gon's edges turn the normal by |Δn| = 0.13; the end caps' 90°
+    # rims (|Δn| = √2) would be missed by ~0.19 √2 h = 0.1 mm at this spacing, so the fine
+    # level refines the tiles there and the target holds everywhere.
     along = np.abs(p[:, 2]) <= 25 * MM
-    assert along.sum() > 3000
-    assert np.max(error[along]) <= 0.05 * MM
-    assert np.max(error[~along]) <= 0.23 * math.sqrt(2) * anatomy.field.h
+    assert along.sum() > 3000 and (~along).sum() > 500
+    assert np.max(error) <= 0.05 * MM
+    field = anatomy.field
+    assert sdf.KINK_ERROR_PER_JUMP * math.sqrt(2) * field.h > 0.05 * MM
+    assert field.fine.ratio > 1
+    rims = field.refined(p)  # (frame A is the world here)
+    assert rims[~along].mean() > 0.5 and rims[along & (np.abs(p[:, 2]) < 20 * MM)].mean() < 0.05
     assert np.max(np.abs(finite_difference_gradient(anatomy.lumen.signed_distance, p) - grad)) \
         <= 1e-6
     # Positive inside, and the gradient points away from the nearest facet.
@@ -104,6 +109,45 @@ def test_smooth_across_brick_boundaries(tmp_path, cache):
     # The points are 2e-11 m apart and |∇d| ≈ 1.
     assert np.max(np.abs(d1 - d0)) < 2.5e-11
     assert np.max(np.abs(g1 - g0)) < 1e-7
+
+
+def test_smooth_across_fine_tile_boundaries(tmp_path, cache):
+    """Where the fine correction starts and stops (planes between a refined tile and a
+    coarse-only one), the field and its gradient stay continuous."""
+    anatomy = load_anatomy(write_tube(tmp_path))
+    field = anatomy.field
+    tile = field.fine.tile * field.h
+    rng = np.random.default_rng(5)
+    p = wall_points(anatomy, 4000, seed=5)
+    p = p[field.refined(p)][:400]
+    axis = rng.integers(0, 3, len(p))
+    # Move each point onto the nearest tile plane along a random axis.
+    k = np.round((p[np.arange(len(p)), axis] - field.origin[axis]) / tile)
+    p[np.arange(len(p)), axis] = field.origin[axis] + k * tile
+    step = 1e-11 * np.eye(3)[axis]
+    below, above = p - step, p + step
+    keep = field.covers(below) & field.covers(above)
+    switches = field.refined(below) != field.refined(above)
+    assert switches[keep].sum() >= 20  # the test crosses the fine level's own boundary
+    (d0, g0), (d1, g1) = field(below[keep]), field(above[keep])
+    assert np.max(np.abs(d1 - d0)) < 2.5e-11
+    assert np.max(np.abs(g1 - g0)) < 1e-6
+
+
+def test_kink_model_reads_the_slope_jump():
+    """The kink stencil returns |Δn| h for a crease crossing a cell and cancels cubics."""
+    from drake_cath.anatomy import sdf_fine
+    assert sdf.KINK_ERROR_PER_JUMP == pytest.approx(55 / 288, abs=1e-6)  # kink at mid-cell
+    h, B = 0.3 * MM, 8
+    node = np.arange(-2, B + 3) * h
+    x, y, z = np.meshgrid(node, node, node, indexing="ij")
+    crease = 3.4 * h  # inside cell 3 along x
+    kink = 0.7 * np.abs(x - crease) + 0.2 * y  # slope jump 1.4
+    jump = sdf_fine.kink_jump(kink[None])[0]
+    assert jump[3] == pytest.approx(np.full((B, B), 1.4 * h), rel=1e-9)
+    assert np.max(np.abs(jump[[0, 7]])) < 1e-15
+    cubic = (x - 0.1 * MM) ** 3 / MM ** 2 - 4 * x * y * z / MM + z ** 2
+    assert np.max(sdf_fine.kink_jump(cubic[None])) < 1e-15
 
 
 def test_conservative_beyond_the_grid(tmp_path, cache):

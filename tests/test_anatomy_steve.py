@@ -104,13 +104,16 @@ def test_inspect_json(capsys):
 
 def test_smooth_distance_at_the_arch(steve):
     """The field at the anatomy's own spacing, on a box around the arch and its ostia (the
-    sharpest facets in reach). This coarse mesh (~7 mm edges, median 28° between facets at
-    its edges) misses the 0.05 mm goal at its sharpest edges; the bounds here are what it
-    measures."""
+    sharpest facets in reach). This coarse mesh (~7 mm edges, median 28° and up to 115°
+    between facets) makes the coarse spline miss by up to ~0.1 mm at its sharpest creases,
+    so the kink model of sdf_fine.py refines the tiles there."""
     centre = np.array(REFERENCE["branch:aortic_arch"][0]) * MM
     field = sdf.SmoothSignedDistance.build(steve._exact_A, centre - 0.022, centre + 0.022,
                                            steve.field_spacing_m(), BAND_M)
     assert field.h == pytest.approx(0.3 * MM)
+    # The model predicts more than the target for the coarse spline, and meets it refined.
+    assert sdf.KINK_ERROR_PER_JUMP * 2 * np.sin(np.radians(60) / 2) * field.h > 0.05 * MM
+    assert field.fine.ratio >= 2 and field.stats.fine_tiles > 0
     rng = np.random.default_rng(0)
     p = centre + rng.uniform(-0.018, 0.018, (60000, 3))
     exact = steve._exact_A(p)
@@ -118,11 +121,9 @@ def test_smooth_distance_at_the_arch(steve):
     assert len(p) > 5000 and field.covers(p).all()
     d, grad = field(p)
     error = d - exact
-    # Measured: max 0.062 mm (0.051 at h = 0.25 mm, at 1.6x the build), 99.9 % <= 0.039 mm,
-    # 0.04 % of the points over 0.05 mm.
-    assert np.quantile(np.abs(error), 0.999) <= 0.045 * MM
-    assert np.mean(np.abs(error) > 0.05 * MM) < 1e-3
-    assert np.max(np.abs(error)) <= 0.07 * MM
+    assert np.max(np.abs(error)) <= 0.05 * MM
+    # The refined tiles are the few near sharp creases, not the whole wall.
+    assert 0.01 < field.refined(p).mean() < 0.5
     step = 1e-7
     fd = np.stack([(field(p[:500] + step * e)[0] - field(p[:500] - step * e)[0]) / (2 * step)
                    for e in np.eye(3)], axis=1)

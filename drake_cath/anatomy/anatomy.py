@@ -208,7 +208,9 @@ class Anatomy:
         box_lo, box_hi, reach = self.field_region_A()
         field = sdf.cached_field(self._exact_A, mesh_io.mesh_digest(self.mesh_A), box_lo,
                                  box_hi, self.field_spacing_m(), BAND_M, seed=self.start_A,
-                                 reach=reach, use_cache=self._use_cache, rebuild=rebuild)
+                                 reach=reach, use_cache=self._use_cache, rebuild=rebuild,
+                                 seed_direction=self.spec.start.direction,
+                                 behind=REACH_MARGIN_M)
         self.__dict__["field"] = field
         self.__dict__.pop("lumen", None)
         return field

@@ -31,7 +31,12 @@ from pathlib import Path
 
 import numpy as np
 
-FORMAT_VERSION = 4
+from drake_cath.anatomy.sdf_fine import (TARGET_ERROR_M, FineLevel, fine_level,
+                                         kink_error_per_jump, kink_jump)
+
+FORMAT_VERSION = 5
+# A cubic B-spline misses a kink with slope jump |Δn| by up to this times |Δn| h (1D).
+KINK_ERROR_PER_JUMP = kink_error_per_jump()
 
 # Weights of a uniform cubic B-spline on its four control points, and their derivatives.
 
@@ -114,6 +119,10 @@ class FieldStats:
     total_bricks: int = 0
     spacing_m: float = 0.0
     band_m: float = 0.0
+    fine_ratio: int = 1
+    fine_tiles: int = 0
+    fine_queries: int = 0
+    predicted_max_error_m: float = 0.0  # the kink error model's bound after refinement
     from_cache: bool = False
 
 
@@ -121,7 +130,7 @@ class SmoothSignedDistance:
     """d(p_A) and ∇d(p_A) in the anatomy frame A (metres), positive inside the lumen."""
 
     def __init__(self, origin, spacing, brick, brick_index, coeffs, coarse_coeffs, band,
-                 stats: FieldStats | None = None):
+                 stats: FieldStats | None = None, fine: FineLevel | None = None):
         self.origin = np.asarray(origin, float)
         self.h = float(spacing)
         self.brick = int(brick)
@@ -136,6 +145,36 @@ class SmoothSignedDistance:
         S = self.brick + 3
         self._strides = np.array([S * S, S, 1])
         self._coarse_strides = np.array(self.coarse.strides) // self.coarse.itemsize
+        self.fine = fine if fine is not None else FineLevel.empty(len(self.coeffs), self.brick)
+        # The fine correction as the compiled kernel reads it (see fine_lookup).
+        self.fine_ratio = self.fine.ratio
+        self.h_fine = self.h / self.fine.ratio
+        self.fine_size = self.fine.size
+        self.fine_flat = self.fine.coeffs.reshape(-1)
+
+    def nbytes(self) -> int:
+        return self.coeffs.nbytes + self.fine.coeffs.nbytes + self.fine.tile_index.nbytes
+
+    def fine_lookup(self, u, cell, brick, ids):
+        """For points at grid coordinates u = (p_A - origin) / h in coarse cell `cell` of
+        brick `brick` (stored as `ids`, -1 = none): which carry a fine correction (mask),
+        and its B-spline's first control point (flat index into fine_flat) and offset t."""
+        f = self.fine
+        mask = ids >= 0
+        if f.ratio == 1 or not mask.any():
+            return np.zeros(len(u), bool), np.empty(0, np.int64), np.empty((0, 3))
+        local_tile = (cell[mask] - brick[mask] * self.brick) // f.tile
+        tid = f.tile_index[ids[mask], local_tile[:, 0], local_tile[:, 1], local_tile[:, 2]]
+        mask[mask] = tid >= 0
+        tid = tid[tid >= 0].astype(np.int64)
+        width = f.tile * f.ratio  # fine cells per tile and axis
+        first = (brick[mask] * (self.brick // f.tile) + (cell[mask] - brick[mask] * self.brick)
+                 // f.tile) * width
+        uf = u[mask] * f.ratio
+        fine_cell = np.clip(np.floor(uf).astype(np.int64), first, first + width - 1)
+        S = f.size
+        base = tid * S ** 3 + (fine_cell - first) @ np.array([S * S, S, 1])
+        return mask, base, uf - fine_cell
 
     # -- evaluation ---------------------------------------------------------------------------
     def __call__(self, p_A) -> tuple[np.ndarray, np.ndarray]:
@@ -155,6 +194,12 @@ class SmoothSignedDistance:
             base = ids[fine] * self._strides[0] * (self.brick + 3) + local @ self._strides
             d[fine], grad[fine] = _tricubic(self.coeffs.reshape(-1), base, self._strides,
                                             u[fine] - cell[fine], self.h)
+            m, fine_base, t = self.fine_lookup(u, cell, brick, ids)
+            if m.any():
+                df, gf = _tricubic(self.fine_flat, fine_base, self.fine.strides, t,
+                                   self.h_fine)
+                d[m] += df
+                grad[m] += gf
         if (~fine).any():
             d[~fine], grad[~fine] = self._conservative(p[~fine])
         return d, grad
@@ -167,6 +212,17 @@ class SmoothSignedDistance:
         b = brick[inside]
         out[inside] = self.brick_index[b[:, 0], b[:, 1], b[:, 2]] >= 0
         return out
+
+    def refined(self, p_A) -> np.ndarray:
+        """True where the fine correction level adds to the coarse spline."""
+        p = np.atleast_2d(np.asarray(p_A, float))
+        u = (p - self.origin) / self.h
+        cell = np.floor(u).astype(np.int64)
+        brick = cell // self.brick
+        in_box = np.all((brick >= 0) & (brick < self.num_bricks), axis=1)
+        ids = np.full(len(p), -1, np.int64)
+        ids[in_box] = self.brick_index[tuple(brick[in_box].T)]
+        return self.fine_lookup(u, cell, brick, ids)[0]
 
     def _coarse_eval(self, p):
         H = self.brick * self.h
@@ -209,16 +265,25 @@ class SmoothSignedDistance:
             base = ids[fine] * self._strides[0] * (self.brick + 3) + local @ self._strides
             H[fine] = _tricubic_hessian(self.coeffs.reshape(-1), base, self._strides,
                                         u[fine] - cell[fine], self.h)
+            m, fine_base, t = self.fine_lookup(u, cell, brick, ids)
+            if m.any():
+                H[m] += _tricubic_hessian(self.fine_flat, fine_base, self.fine.strides, t,
+                                          self.h_fine)
         return H
 
     # -- construction -------------------------------------------------------------------------
     @classmethod
     def build(cls, exact_distance, box_lo, box_hi, spacing, band, brick=8, seed=None,
-              reach=np.inf, chunk=400_000):
+              reach=np.inf, chunk=400_000, tolerance=TARGET_ERROR_M, seed_direction=None,
+              behind=np.inf):
         """exact_distance: (n,3) m -> (n,) m positive inside. Box in frame A, metres.
 
         With a `seed` point (the tools' start), only bricks within `reach` of it along the
         lumen (plus the band around them) are stored: the rest of the box is out of reach.
+        With a `seed_direction` (the insertion axis) too, neither are the bricks more than
+        `behind` behind the seed: the tools advance from it.
+        With a `tolerance`, the tiles whose kink error estimate exceeds it get a finer
+        correction (see `_fine_level`); None keeps the single resolution.
         """
         start = time.perf_counter()
         h, B = float(spacing), int(brick)
@@ -237,6 +302,11 @@ class SmoothSignedDistance:
         active = centre_d > -(band + half_diagonal + 1e-12)
         if seed is not None:
             active &= _reachable(centre_d > -half_diagonal, box_lo, H, seed, reach, band)
+            if seed_direction is not None and np.isfinite(behind):
+                axis = np.asarray(seed_direction, float) / np.linalg.norm(seed_direction)
+                centres = box_lo + (np.argwhere(np.ones(nb, bool)) + 0.5) * H
+                ahead = (centres - np.asarray(seed, float)) @ axis >= -(behind + half_diagonal)
+                active &= ahead.reshape(nb)
         brick_index = np.full(nb, -1, np.int32)
         brick_index[active] = np.arange(active.sum())
         # Sample nodes b*B-2 .. b*B+B+2 of every active brick, each distinct node once.
@@ -246,17 +316,43 @@ class SmoothSignedDistance:
         dims = nb * B + 6
         nodes = (bricks[:, None, :] * B + local[None, :, :]).reshape(-1, 3) + 2
         flat = np.ravel_multi_index(nodes.T, dims)
+        del nodes
         unique, inverse = np.unique(flat, return_inverse=True)
+        del flat
         uq = np.stack(np.unravel_index(unique, dims), axis=1) - 2
         values = _chunked(exact_distance, box_lo + uq * h, chunk)
-        queries += len(unique)
-        samples = values[inverse].reshape(len(bricks), B + 5, B + 5, B + 5)
-        coeffs = _quasi_interpolate(samples, axes=(1, 2, 3)).astype(np.float32)
+        del uq, unique
+        queries += len(values)
+        inverse = inverse.astype(np.int32 if len(values) < 2 ** 31 else np.int64)
+        inverse = inverse.reshape(len(bricks), -1)
+        coeffs = np.empty((len(bricks), B + 3, B + 3, B + 3), np.float32)
+        kink_error = np.empty((len(bricks), B, B, B), np.float32)
+        for k in range(0, len(bricks), 2048):  # bounded memory: 2048 bricks at a time
+            samples = values[inverse[k:k + 2048]].reshape(-1, B + 5, B + 5, B + 5)
+            coeffs[k:k + 2048] = _quasi_interpolate(samples, axes=(1, 2, 3))
+            # Only cells that can hold a point within the band of the wall need the target.
+            corners = np.abs(samples[:, 2:B + 3, 2:B + 3, 2:B + 3])
+            for axis in (1, 2, 3):
+                corners = np.minimum(np.take(corners, np.arange(B), axis=axis),
+                                     np.take(corners, np.arange(1, B + 1), axis=axis))
+            near_wall = corners <= band + 0.5 * np.sqrt(3.0) * h  # 1-Lipschitz
+            kink_error[k:k + 2048] = np.where(near_wall,
+                                              KINK_ERROR_PER_JUMP * kink_jump(samples), 0.0)
+        del inverse, values
         coarse = _quasi_interpolate(coarse_samples, axes=(0, 1, 2))
-        stats = FieldStats(build_s=time.perf_counter() - start, exact_queries=queries,
-                           active_bricks=int(active.sum()), total_bricks=int(np.prod(nb)),
-                           spacing_m=h, band_m=float(band))
-        return cls(box_lo, h, B, brick_index, coeffs, coarse, band, stats)
+        field = cls(box_lo, h, B, brick_index, coeffs, coarse, band)
+        fine_queries = 0
+        if tolerance is not None and len(bricks):
+            fine = fine_level(field, exact_distance, bricks, kink_error, tolerance, chunk)
+            fine_queries = fine.queries
+            field = cls(box_lo, h, B, brick_index, coeffs, coarse, band, fine=fine)
+        field.stats = FieldStats(
+            build_s=time.perf_counter() - start, exact_queries=queries + fine_queries,
+            active_bricks=int(active.sum()), total_bricks=int(np.prod(nb)), spacing_m=h,
+            band_m=float(band), fine_ratio=field.fine.ratio,
+            fine_tiles=len(field.fine.coeffs), fine_queries=fine_queries,
+            predicted_max_error_m=float(kink_error.max(initial=0.0)) / field.fine.ratio)
+        return field
 
     # -- disk cache ---------------------------------------------------------------------------
     def save(self, path: Path):
@@ -264,7 +360,9 @@ class SmoothSignedDistance:
         tmp = path.with_suffix(".tmp.npz")
         np.savez(tmp, origin=self.origin, spacing=self.h, brick=self.brick,
                  brick_index=self.brick_index, coeffs=self.coeffs, coarse=self.coarse,
-                 band=self.band, stats=json.dumps(dataclasses.asdict(self.stats)))
+                 band=self.band, stats=json.dumps(dataclasses.asdict(self.stats)),
+                 fine_ratio=self.fine.ratio, fine_tile=self.fine.tile,
+                 fine_tile_index=self.fine.tile_index, fine_coeffs=self.fine.coeffs)
         os.replace(tmp, path)
 
     @classmethod
@@ -272,8 +370,10 @@ class SmoothSignedDistance:
         with np.load(path) as z:
             stats = FieldStats(**json.loads(str(z["stats"])))
             stats.from_cache = True
+            fine = FineLevel(int(z["fine_ratio"]), int(z["fine_tile"]), z["fine_tile_index"],
+                             z["fine_coeffs"])
             return cls(z["origin"], float(z["spacing"]), int(z["brick"]), z["brick_index"],
-                       z["coeffs"], z["coarse"], float(z["band"]), stats)
+                       z["coeffs"], z["coarse"], float(z["band"]), stats, fine)
 
 
 def _reachable(lumen, box_lo, H, seed, reach, band):
@@ -323,7 +423,7 @@ def cache_dir() -> Path:
 
 
 def cache_key(mesh_sha256: str, frame: str, box_lo, box_hi, spacing, band, brick, seed,
-              reach) -> str:
+              reach, tolerance=TARGET_ERROR_M, seed_direction=None, behind=np.inf) -> str:
     """The field depends on the mesh (as repaired, in frame A), the region and resolution."""
     def um(x):
         return np.round(np.asarray(x, float) * 1e6).astype(int).tolist()
@@ -332,16 +432,24 @@ def cache_key(mesh_sha256: str, frame: str, box_lo, box_hi, spacing, band, brick
         "box_lo_um": um(box_lo), "box_hi_um": um(box_hi), "spacing_nm": int(round(spacing * 1e9)),
         "band_um": um(band), "brick": int(brick),
         "seed_um": None if seed is None else um(seed),
-        "reach_um": None if not np.isfinite(reach) else um(reach)}, sort_keys=True)
+        "reach_um": None if not np.isfinite(reach) else um(reach),
+        "tolerance_nm": None if tolerance is None else int(round(tolerance * 1e9)),
+        "seed_direction_micro": None if seed_direction is None else np.round(
+            np.asarray(seed_direction, float) / np.linalg.norm(seed_direction) * 1e6
+        ).astype(int).tolist(),
+        "behind_um": None if not np.isfinite(behind) else um(behind)},
+        sort_keys=True)
     return hashlib.sha256(description.encode()).hexdigest()[:32]
 
 
 def cached_field(exact_distance, mesh_sha256, box_lo, box_hi, spacing, band, brick=8,
-                 seed=None, reach=np.inf, frame="A", use_cache=True,
-                 rebuild=False) -> SmoothSignedDistance:
+                 seed=None, reach=np.inf, frame="A", use_cache=True, rebuild=False,
+                 tolerance=TARGET_ERROR_M, seed_direction=None,
+                 behind=np.inf) -> SmoothSignedDistance:
     """Loads the field from the disk cache, or builds and stores it (`rebuild` forces a
     build and refreshes the cache)."""
-    key = cache_key(mesh_sha256, frame, box_lo, box_hi, spacing, band, brick, seed, reach)
+    key = cache_key(mesh_sha256, frame, box_lo, box_hi, spacing, band, brick, seed, reach,
+                    tolerance, seed_direction, behind)
     path = cache_dir() / f"{key}.npz"
     if use_cache and not rebuild:
         if (str(path), key) in _IN_MEMORY:
@@ -352,7 +460,8 @@ def cached_field(exact_distance, mesh_sha256, box_lo, box_hi, spacing, band, bri
             except (OSError, ValueError, KeyError, EOFError):
                 pass  # a truncated or stale file: rebuild it
     field = SmoothSignedDistance.build(exact_distance, box_lo, box_hi, spacing, band, brick,
-                                       seed=seed, reach=reach)
+                                       seed=seed, reach=reach, tolerance=tolerance,
+                                       seed_direction=seed_direction, behind=behind)
     if use_cache:
         _remember((str(path), key), field)
         try:

@@ -7,6 +7,7 @@ points within 3 mm of the wall, µs per point of Drake's exact QueryObject query
 the exact distance on those points, and its gradient against finite differences of itself.
 """
 
+import resource
 import statistics
 import time
 import warnings
@@ -90,7 +91,12 @@ def bench_anatomy(yaml_path, repeats=5, points=20000, drake_points=400) -> dict:
         "triangles": anatomy.report.triangles,
         "spacing_mm": field.h / MM,
         "active_bricks": field.stats.active_bricks,
-        "field_MB": round(field.coeffs.nbytes / 1e6, 1),
+        "field_MB": round(field.nbytes() / 1e6, 1),
+        "coarse_MB": round(field.coeffs.nbytes / 1e6, 1),
+        "fine_ratio": field.fine.ratio,
+        "fine_tiles": field.stats.fine_tiles,
+        "predicted_max_error_mm": round(field.stats.predicted_max_error_m / MM, 4),
+        "peak_rss_MB": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3),
         "exact_queries": field.stats.exact_queries,
         "build_s": round(build_s, 2),
         "build_cpu_s": round(build_cpu_s, 2),
