@@ -169,8 +169,9 @@ def plot_heatmaps(rows, out_path: Path, title: str):
         first, second = group.split("+")
         third = next(a for a in AXES if a not in (first, second))
         cells = [r for r in rows if abs(r[third]) < 1e-9]
-        xs = sorted({r[first] for r in rows if r["group"] == group})
-        ys = sorted({r[second] for r in rows if r["group"] == group})
+        # The lattice: the pair's own points, plus the 0 lines its one-axis sweeps supplied.
+        xs = sorted({r[first] for r in rows if r["group"] == group} | {0.0})
+        ys = sorted({r[second] for r in rows if r["group"] == group} | {0.0})
         grid = np.full((len(ys), len(xs)), np.nan)
         for r in cells:
             if r[first] in xs and r[second] in ys:
