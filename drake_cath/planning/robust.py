@@ -103,9 +103,15 @@ def _penetration_m(sample: Sample, result) -> float:
     return float(max(0.0, np.max(problem.node_radius[1:] - d)))
 
 
-def adaptive_samples(rows, axes=("a_mm", "alpha_deg")) -> list[list[float]]:
+def adaptive_samples(rows, tolerance_mm: float, axes=("a_mm", "alpha_deg"),
+                     near_miss_factor: float = 3.0) -> list[list[float]]:
     """Where the nominal plan's one-axis tolerance ranges end: each non-zero end of a range
-    (to keep it) and the first failing grid point beyond each end (to widen it).
+    (to keep it) and the first failing grid point beyond each end (to widen it), if the
+    nominal plan only just missed there: it stalled with the tip within near_miss_factor·ε
+    of the target. A point where the tools took another branch needs another route through
+    the arch, which a sample set that demands it everywhere at once rarely leaves room for
+    (measured on the default arch: five samples including such points left the robust
+    search stuck 21.5 mm from the goal after 75 explored configurations).
 
     Only the lateral and rotation axes by default. An axial shift moves the target along
     the insertion direction while an open-loop tip stays where the insertion put it in the
@@ -113,6 +119,12 @@ def adaptive_samples(rows, axes=("a_mm", "alpha_deg")) -> list[list[float]]:
     samples on both sides of a range that is already that wide cannot all be met."""
     from drake_cath.study_grid import AXES
     from drake_cath.study_report import axis_rows, tolerance_range
+
+    def near_miss(row) -> bool:
+        e = row["tip_error_mm"]
+        return (row["failure"].startswith("stalled") and e is not None
+                and e < near_miss_factor * tolerance_mm)
+
     samples = []
     for i, axis in enumerate(AXES):
         line = axis_rows(rows, axis)
@@ -120,11 +132,11 @@ def adaptive_samples(rows, axes=("a_mm", "alpha_deg")) -> list[list[float]]:
         if axis not in axes or len(line) < 2 or r is None:
             continue
         lo, hi = r[0], r[1]
-        below = [x[axis] for x in line if x[axis] < lo]
-        above = [x[axis] for x in line if x[axis] > hi]
         wanted = [v for v in (lo, hi) if abs(v) > 1e-9]
-        wanted += [max(below)] if below else []
-        wanted += [min(above)] if above else []
+        below = [x for x in line if x[axis] < lo]
+        above = [x for x in line if x[axis] > hi]
+        for beyond in (below[-1:], above[:1]):
+            wanted += [x[axis] for x in beyond if near_miss(x)]
         for value in sorted(wanted):
             sample = [0.0, 0.0, 0.0]
             sample[i] = float(value)
@@ -158,8 +170,8 @@ def plan_robust(scenario_path, spec, out_path, *, solver=None, nominal_plan=None
     chosen = [list(map(float, s)) for s in spec.robust.samples]
     source = "grid spec robust.samples"
     if not chosen and nominal_rows is not None:
-        chosen, source = adaptive_samples(nominal_rows), \
-            "ends of the nominal plan's a and α ranges and the first failures beyond them"
+        chosen, source = adaptive_samples(nominal_rows, task.tolerance_m / MM), \
+            "ends of the nominal plan's a and α ranges and the near misses beyond them"
     if not chosen:
         raise PlanningError("robust mode has no perturbations to plan against: give "
                             "robust.samples in the grid spec (or study a nominal plan first).")
