@@ -27,7 +27,8 @@ same, guided by the in-lumen geodesic distance g, which the anatomy alone define
 - Steps come from the task and the tools (drake_cath.scenario.derived_steps): ΔM·l ≤ 2ε,
   so an advancing tip cannot step over the goal ball, and Δθ sweeps the pre-bent tip by ~ε.
   A tip passing beside the ball (against the vessel wall) meets a shorter chord of it, so
-  within 2ε + ΔM·l of the target single-segment moves are tried first.
+  within 2ε + ΔM·l of the target single-segment moves of the innermost tool come first, and
+  every pre-bent tool may turn.
 - Each child is solved from its parent's shape (DIR_KIN), so every edge is a quasi-static
   move; a configuration already in the tree is not solved again.
 
@@ -84,19 +85,20 @@ class GuidedSearch(Planner):
         # Near the goal the tip may pass beside the ball, where the chord inside it is
         # shorter than ΔM·l: there single-segment moves come first.
         near = node.distance_m < 2 * self.task.tolerance_m + space.step_segments * self.statics.l
-        for step in ((1, space.step_segments) if near and space.step_segments > 1
-                     else (space.step_segments,)):
-            if len(actuated) > 1:
-                moves.append(([m + step if j in actuated else m
-                               for j, m in enumerate(segments)], rotations, False))
-            for j in actuated:
-                moves.append((_shifted(segments, j, step), rotations, False))
-            if step == 1:
-                for j in actuated:
-                    moves.append((_shifted(segments, j, -1), rotations, False))
+        inner = actuated[0]
+        if near and space.step_segments > 1:  # the innermost tip is the one to place
+            moves.append((_shifted(segments, inner, +1), rotations, False))
+            moves.append((_shifted(segments, inner, -1), rotations, False))
+        if len(actuated) > 1:
+            moves.append(([m + space.step_segments if j in actuated else m
+                           for j, m in enumerate(segments)], rotations, False))
+        for j in actuated:
+            moves.append((_shifted(segments, j, space.step_segments), rotations, False))
         lead = self.leading_tool(node)
+        # Near the goal every pre-bent tool may turn (innermost first): a curve inside another
+        # tool still shifts the tip across the vessel there.
         steerable = [j for j in actuated if _has_prebend(self.statics.tools[j])
-                     and segments[j] == segments[lead]]
+                     and (near or segments[j] == segments[lead])]
         for j in steerable:
             first = self.aim_sign(node, j)
             for sign in (first, -first):
