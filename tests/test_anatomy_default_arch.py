@@ -47,8 +47,12 @@ def test_smooth_distance_matches_the_exact_one(arch):
                     - arch.lumen.signed_distance(q - step * e)[0]) / (2 * step)
                    for e in np.eye(3)], axis=1)
     assert np.max(np.abs(fd - grad[:3000])) <= 1e-6
-    # Near the wall the gradient is a unit normal (up to the spline's smoothing of kinks).
-    assert np.allclose(np.linalg.norm(grad, axis=1), 1.0, atol=0.05)
+    # Near the wall the gradient is a unit normal, up to the spline's rounding of the creases:
+    # across one between facets at angle θ the mean of the two normals has length cos(θ/2).
+    norm = np.linalg.norm(grad, axis=1)
+    assert np.quantile(np.abs(norm - 1.0), 0.999) <= 0.05
+    sharpest = np.max(arch.mesh_W.face_adjacency_angles)
+    assert np.all(norm >= np.cos(sharpest / 2) - 0.02) and np.all(norm <= 1.05)
 
 
 def test_centreline_landmarks_are_rounded_from_below(arch):

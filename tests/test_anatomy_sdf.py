@@ -84,8 +84,13 @@ def test_matches_the_exact_distance_near_the_wall(tmp_path, cache):
     field = anatomy.field
     assert sdf.KINK_ERROR_PER_JUMP * math.sqrt(2) * field.h > 0.05 * MM
     assert field.fine.ratio > 1
-    rims = field.refined(p)  # (frame A is the world here)
-    assert rims[~along].mean() > 0.5 and rims[along & (np.abs(p[:, 2]) < 20 * MM)].mean() < 0.05
+    # Refined: the points within a cell of the rims (frame A is the world here), and next to
+    # none of the gently bent 48-gon's edges.
+    to_rim = np.hypot(np.hypot(p[:, 0], p[:, 1]) - RADIUS_MM * MM,
+                      np.abs(p[:, 2]) - HEIGHT_MM / 2 * MM)
+    refined = field.refined(p)
+    assert refined[to_rim < field.h].mean() > 0.9
+    assert refined[np.abs(p[:, 2]) < 20 * MM].mean() < 0.01
     assert np.max(np.abs(finite_difference_gradient(anatomy.lumen.signed_distance, p) - grad)) \
         <= 1e-6
     # Positive inside, and the gradient points away from the nearest facet.

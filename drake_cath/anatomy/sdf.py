@@ -314,9 +314,10 @@ class SmoothSignedDistance:
         span = np.arange(-2, B + 3)
         local = np.stack(np.meshgrid(span, span, span, indexing="ij"), axis=-1).reshape(-1, 3)
         dims = nb * B + 6
-        nodes = (bricks[:, None, :] * B + local[None, :, :]).reshape(-1, 3) + 2
-        flat = np.ravel_multi_index(nodes.T, dims)
-        del nodes
+        # (The flat index is linear in the node, so brick base + local offset.)
+        flat = (np.ravel_multi_index((bricks * B + 2).T, dims)[:, None]
+                + np.ravel_multi_index((local + 2).T, dims)[None, :]
+                - np.ravel_multi_index((2, 2, 2), dims)).reshape(-1)
         unique, inverse = np.unique(flat, return_inverse=True)
         del flat
         uq = np.stack(np.unravel_index(unique, dims), axis=1) - 2

@@ -176,9 +176,8 @@ def fine_level(field, exact_distance, bricks, kink_error, tolerance, chunk) -> F
     B, T = field.brick, TILE_CELLS
     per_brick = B // T
     n = len(bricks)
-    tile_error = kink_error.reshape(n, per_brick, T, per_brick, T, per_brick, T).max(axis=(2, 4, 6))
     threshold = tolerance / SAFETY
-    worst = float(tile_error.max(initial=0.0))
+    worst = float(kink_error.max(initial=0.0))
     if worst <= threshold:
         return FineLevel.empty(n, B)
     ratio = min(MAX_RATIO, math.ceil(worst / threshold))
@@ -212,14 +211,16 @@ def fine_level(field, exact_distance, bricks, kink_error, tolerance, chunk) -> F
     keep_kind = np.ones((m, 3, 3, 3), bool)
     for k0, k1, k2 in itertools.product(range(3), repeat=3):
         for o in itertools.product(spans[k0], spans[k1], spans[k2]):
-            keep_kind[:, k0, k1, k2] &= neighbour[:, 9 * (o[0] + 1) + 3 * (o[1] + 1) + o[2] + 1] >= 0
+            step = 9 * (o[0] + 1) + 3 * (o[1] + 1) + o[2] + 1
+            keep_kind[:, k0, k1, k2] &= neighbour[:, step] >= 0
     keep = keep_kind[:, kind[:, None, None], kind[None, :, None], kind[None, None, :]]
 
     # Residual of the coarse spline on the nodes 0..W of every tile, each node once.
     span = np.arange(W + 1)
     block = np.stack(np.meshgrid(span, span, span, indexing="ij"), axis=-1).reshape(-1, 3)
     dims = grid * W + 1
-    keys = np.ravel_multi_index((tiles[:, None, :] * W + block[None]).reshape(-1, 3).T, dims)
+    keys = (np.ravel_multi_index((tiles * W).T, dims)[:, None]
+            + np.ravel_multi_index(block.T, dims)[None, :]).reshape(-1)
     unique, inverse = np.unique(keys, return_inverse=True)
     del keys
     inverse = inverse.astype(np.int32 if len(unique) < 2 ** 31 else np.int64)
