@@ -229,6 +229,13 @@ def test_build_keeps_only_bricks_in_reach(tmp_path, cache):
     beyond = np.array([[0, 0, 0.02], [0.004, 0, 0.025]])
     assert near.covers(reach_p).all() and not near.covers(beyond).any()
     assert np.allclose(near(reach_p)[0], full(reach_p)[0], atol=1e-15)
+    # The tools advance from the seed along its axis: 5 mm behind it nothing is stored.
+    ahead = sdf.SmoothSignedDistance.build(exact, lo - 0.004, hi + 0.004, 0.5 * MM, BAND_M,
+                                           seed=np.array([0, 0, -0.005]),
+                                           seed_direction=[0, 0, 1], behind=0.005)
+    z = np.linspace(-0.025, 0.025, 11)
+    covered = ahead.covers(np.stack([np.full(11, 0.002), np.zeros(11), z], axis=1))
+    assert covered[z >= -0.010].all() and not covered[z < -0.010 - 2 * 8 * 0.5 * MM].any()
 
 
 def test_exact_distance_sign_near_edges_and_vertices(tmp_path, cache):

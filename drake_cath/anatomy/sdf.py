@@ -6,7 +6,8 @@ solvers. This field is a cubic B-spline in each axis, so d and ∇d are continuo
 inside the grid) and cheap to evaluate for many points at once.
 
 Construction (all in the anatomy frame A, metres, positive inside):
-- The region the tools can reach (a box) is cut into bricks of `brick`³ cells of size h.
+- The region the tools can reach (a box, minus what lies behind the start) is cut into
+  bricks of `brick`³ cells of size h.
 - The exact distance at each brick centre tells, by the 1-Lipschitz bound, which bricks can
   hold a point with d > -band; only those are stored ("active").
 - In an active brick the exact distance is sampled at the nodes the brick's cells need,
@@ -14,11 +15,13 @@ Construction (all in the anatomy frame A, metres, positive inside):
   c = (-f[i-1] + 8 f[i] - f[i+1]) / 6 per axis, which reproduces cubics (O(h⁴) error on
   smooth parts) without solving a global system across bricks. Neighbouring bricks compute
   identical coefficients on their shared nodes, so the field is seamless across bricks.
+- Where that spline misses a facet crease by more than the tolerance (coarse meshes),
+  a finer correction spline is added on small tiles (sdf_fine.py); the sum stays C².
 - Elsewhere (an inactive brick, or outside the box) the value is a conservative negative
   number, min(coarse B-spline of the brick-centre distances, -band) minus the distance to the
   box, whose gradient points back toward the lumen.
 
-The exact distance comes from libigl's AABB point-triangle query (pseudonormal sign), which
+The exact distance comes from libigl's AABB point-triangle query (exact_distance.py), which
 measured ~30x faster per point than Drake's QueryObject query on the same mesh; both are exact.
 """
 
@@ -31,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_cath.anatomy.exact_distance import IglExactDistance  # noqa: F401 (re-export)
 from drake_cath.anatomy.sdf_fine import (TARGET_ERROR_M, FineLevel, fine_level,
                                          kink_error_per_jump, kink_jump)
 
@@ -483,74 +487,3 @@ def _remember(key, field: SmoothSignedDistance) -> SmoothSignedDistance:
     while len(_IN_MEMORY) > _IN_MEMORY_SIZE:
         _IN_MEMORY.pop(next(iter(_IN_MEMORY)))
     return field
-
-
-class IglExactDistance:
-    """Exact signed distance to a closed, outward-wound triangle mesh (metres, positive inside).
-
-    libigl's AABB tree gives the closest point; the sign comes from the angle-weighted
-    pseudonormal of the closest feature (face, edge or vertex; Bærentzen & Aanæs 2005),
-    which is exact for a watertight manifold. The tree is built once, so small batches
-    (checking one solved shape) cost microseconds, not a tree build each.
-    """
-
-    def __init__(self, vertices, faces):
-        import igl
-        self.V = np.ascontiguousarray(vertices, float)
-        self.F = np.ascontiguousarray(faces, np.int64)
-        self.tree = igl.AABB()
-        self.tree.init(self.V, self.F)
-        corners = self.V[self.F]  # (m, 3, 3)
-        normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-        self.face_normal = normal / np.linalg.norm(normal, axis=1, keepdims=True)
-        vertex_normal = np.zeros_like(self.V)
-        for k in range(3):
-            u = corners[:, (k + 1) % 3] - corners[:, k]
-            w = corners[:, (k + 2) % 3] - corners[:, k]
-            cos = np.einsum("ij,ij->i", u, w) / (np.linalg.norm(u, axis=1)
-                                                 * np.linalg.norm(w, axis=1))
-            np.add.at(vertex_normal, self.F[:, k],
-                      np.arccos(np.clip(cos, -1, 1))[:, None] * self.face_normal)
-        self.vertex_normal = vertex_normal
-        # Edge k of a face joins corners k and k+1; its pseudonormal sums both faces' normals.
-        edges = np.sort(np.stack([self.F, np.roll(self.F, -1, axis=1)], axis=-1), axis=-1)
-        _, inverse = np.unique(edges.reshape(-1, 2), axis=0, return_inverse=True)
-        edge_normal = np.zeros((inverse.max() + 1, 3))
-        np.add.at(edge_normal, inverse, np.repeat(self.face_normal, 3, axis=0))
-        self.face_edge_normal = edge_normal[inverse].reshape(-1, 3, 3)
-
-    def __call__(self, p):
-        p = np.ascontiguousarray(np.atleast_2d(p), float)
-        if len(p) == 0:
-            return np.empty(0)
-        squared, face, closest = self.tree.squared_distance(self.V, self.F, p)
-        face = np.asarray(face, np.int64).ravel()
-        a, b, c = (self.V[self.F[face, k]] for k in range(3))
-        bary = _barycentric(np.asarray(closest), a, b, c)
-        on = bary < 1e-9  # which corners' weights vanish: 0 -> face, 1 -> edge, 2 -> vertex
-        normal = self.face_normal[face].copy()
-        edge = on.sum(axis=1) == 1
-        if edge.any():
-            # The edge opposite corner j is edge (j + 1) % 3.
-            k = (np.argmax(on[edge], axis=1) + 1) % 3
-            normal[edge] = self.face_edge_normal[face[edge], k]
-        vertex = on.sum(axis=1) >= 2
-        if vertex.any():
-            j = np.argmax(~on[vertex], axis=1)
-            normal[vertex] = self.vertex_normal[self.F[face[vertex], j]]
-        outside = np.einsum("ij,ij->i", p - closest, normal) > 0
-        distance = np.sqrt(np.maximum(np.asarray(squared, float).ravel(), 0.0))
-        return np.where(outside, -distance, distance)
-
-
-def _barycentric(q, a, b, c):
-    v0, v1, v2 = b - a, c - a, q - a
-    d00 = np.einsum("ij,ij->i", v0, v0)
-    d01 = np.einsum("ij,ij->i", v0, v1)
-    d11 = np.einsum("ij,ij->i", v1, v1)
-    d20 = np.einsum("ij,ij->i", v2, v0)
-    d21 = np.einsum("ij,ij->i", v2, v1)
-    denominator = d00 * d11 - d01 * d01
-    v = (d11 * d20 - d01 * d21) / denominator
-    w = (d00 * d21 - d01 * d20) / denominator
-    return np.stack([1.0 - v - w, v, w], axis=1)
