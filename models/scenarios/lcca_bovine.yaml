@@ -22,7 +22,7 @@ initial_insertion_mm: [40.0, 55.0]
 initial_rotation_deg: [0.0, 0.0]
 planner:
   mode: guided
-  max_explored: 200
+  max_explored: 600
   time_budget_s: 1800
   seed: 0
   # null: derived from ε and the tip shape (ΔM·l <= 2ε; Δθ sweeps the tip by ~ε).
