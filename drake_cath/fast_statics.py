@@ -12,7 +12,10 @@ it Gauss-Newton stalls, because the wall forces are large). The QP
 min ½pᵀHp + gᵀp s.t. A p + c ≥ 0 is solved in its dual, min ½λᵀ(A H⁻¹Aᵀ)λ - (A H⁻¹g - c)ᵀλ
 over λ ≥ 0: one Cholesky H = LLᵀ, one triangular solve Y = L⁻¹Aᵀ over the constraints near
 the wall, and a primal active-set method on the bounds, warm-started from the previous
-multipliers. An ℓ1 merit line search with a second-order correction globalises it.
+multipliers. An ℓ1 merit line search with a second-order correction globalises it. Where H
+is indefinite, ρ A_aᵀA_a on the active walls (or, failing that, flipped negative
+eigenvalues) makes it definite; see SqpSolver._factor. The chain, Jacobians, Hessian and the
+anatomy's smooth field (CompiledSmoothLumen) run as numba kernels, BLAS single-threaded.
 
 A failed fast solve (iteration limit, line-search or QP breakdown) falls back to SNOPT on the
 MathematicalProgram; the result says so ("fast->snopt"). A base outside the lumen by more
@@ -33,6 +36,9 @@ from drake_cath import fast_kernels as fk
 # checked against the QP step afterwards and added only if the step would violate them.
 CANDIDATE_CLEARANCE = 1.0
 ARMIJO = 1e-4
+# Merit changes below this (relative) are rounding: at the solution a tiny step must not be
+# refused for them.
+MERIT_ROUNDING = 1e-14
 
 
 @dataclasses.dataclass
@@ -305,16 +311,21 @@ class SqpSolver:
             p, lam_qp, Y, rows, Gd = self._solve_qp(pt, L, lam)
             if not np.all(np.isfinite(p)) or not np.all(np.isfinite(lam_qp)):
                 return FastOutcome(pt.x, lam, False, "QP breakdown (non-finite step)", it)
-            nu = max(nu, 1.1 * float(np.max(lam_qp, initial=0.0)) + 1e-12)
+            # Powell's penalty update: never below the multipliers (so the step descends on
+            # the ℓ1 merit), but free to come down after a wild early iterate.
+            lam_max = 1.1 * float(np.max(lam_qp, initial=0.0)) + 1e-12
+            nu = max(lam_max, 0.5 * (nu + lam_max))
             step = float(np.max(np.abs(p), initial=0.0))
             alpha = min(1.0, opts.max_step_rad / step) if step > 0 else 1.0
             slope = float(pt.grad @ p) - nu * pt.violation
             phi0 = pt.merit(nu)
+            rounding = MERIT_ROUNDING * max(abs(phi0), 1e-300)
             new = _Point(self, pt.x + alpha * p)
-            accepted = new.finite and new.merit(nu) <= phi0 + ARMIJO * alpha * slope
+            accepted = new.finite and new.merit(nu) <= phi0 + ARMIJO * alpha * slope + rounding
             if not accepted and alpha == 1.0 and Y is not None and new.finite:
                 corrected = self._second_order_correction(pt, p, new, L, Y, rows, Gd, lam_qp)
-                if corrected is not None and corrected.merit(nu) <= phi0 + ARMIJO * slope:
+                if (corrected is not None and
+                        corrected.merit(nu) <= phi0 + ARMIJO * slope + rounding):
                     new, accepted = corrected, True
             while not accepted:
                 alpha *= 0.5
@@ -322,7 +333,8 @@ class SqpSolver:
                     return FastOutcome(pt.x, lam, False,
                                        f"line search failed at iteration {it}", it)
                 new = _Point(self, pt.x + alpha * p)
-                accepted = new.finite and new.merit(nu) <= phi0 + ARMIJO * alpha * slope
+                accepted = (new.finite and
+                            new.merit(nu) <= phi0 + ARMIJO * alpha * slope + rounding)
             lam = lam + alpha * (lam_qp - lam) if alpha < 1.0 else lam_qp
             self.trace.append((pt.f, pt.violation, step, alpha, shift, int(np.sum(lam_qp > 0))))
             pt = new
