@@ -232,3 +232,22 @@ def test_steve_needs_its_own_frame(tmp_path, capsys):
     assert study["frame"]["axial_A"] == [-1.0, 0.0, 0.0]
     assert study["frame"]["normal_A"] == [0.0, 0.0, 1.0]
     assert study["nominal_replay"]["reproduces_plan"]
+
+
+def test_robust_cli_widens_the_axial_range(planned, tmp_path):
+    """`study --robust` with the sample b = +1 mm: the nominal tip stops 1.83 mm short of the
+    target, so on b ∈ {-1, 0, 1} the nominal range is [-1, 0] (|-1.83 - b| < 2); the robust
+    plan must also reach at b = +1, so its range is [-1, +1]: wider, and narrower nowhere."""
+    scenario, plan_path, _ = planned
+    grid = tmp_path / "grid.yaml"
+    grid.write_text("robust:\n  samples: [[0.0, 1.0, 0.0]]\n")
+    out = tmp_path / "out"
+    assert run_study(scenario, plan_path, out, "--grid", str(grid), "--axis-range",
+                     "b_mm=-1:1:1", "--no-joint", "--workers", "1", "--robust") == 0
+    nominal = json.loads((out / "study.json").read_text())
+    robust = json.loads((out / "robust" / "study.json").read_text())
+    assert nominal["tolerance_ranges"]["b_mm"] == [-1.0, 0.0]
+    assert robust["tolerance_ranges"]["b_mm"] == [-1.0, 1.0]
+    assert nominal["robust"]["tolerance_ranges"] == robust["tolerance_ranges"]
+    assert robust["robust_planning"]["samples"] == ["(a=0 mm, b=1 mm, α=0°)"]
+    assert robust["nominal_replay"]["reproduces_plan"]
