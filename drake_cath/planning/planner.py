@@ -311,10 +311,11 @@ class Planner:
     def shortcut(self, path: list[Node]) -> tuple[list[Node], int]:
         """Greedily replaces a stretch of the path by one primitive-sized move (each tool's
         insertion and rotation change by at most ΔM and Δθ), keeping a change only if the
-        rest of the plan, re-solved from there, still avoids every region and ends within ε.
-        The time budget bounds it."""
+        rest of the plan, re-solved from there, still avoids every region and ends within ε."""
         nodes, solves, i = list(path), 0, 0
-        while i < len(nodes) - 2 and self.elapsed_s() < self.time_budget_s:
+        # Bounded by the time budget and by the search's own number of solves.
+        while i < len(nodes) - 2 and self.elapsed_s() < self.time_budget_s and \
+                solves < len(self.attempts):
             for j in range(len(nodes) - 1, i + 1, -1):
                 if not self.within_one_step(nodes[i], nodes[j]):
                     continue
