@@ -318,22 +318,25 @@ class SmoothSignedDistance:
         span = np.arange(-2, B + 3)
         local = np.stack(np.meshgrid(span, span, span, indexing="ij"), axis=-1).reshape(-1, 3)
         dims = nb * B + 6
-        # (The flat index is linear in the node, so brick base + local offset.)
-        flat = (np.ravel_multi_index((bricks * B + 2).T, dims)[:, None]
-                + np.ravel_multi_index((local + 2).T, dims)[None, :]
-                - np.ravel_multi_index((2, 2, 2), dims)).reshape(-1)
-        unique, inverse = np.unique(flat, return_inverse=True)
-        del flat
-        uq = np.stack(np.unravel_index(unique, dims), axis=1) - 2
-        values = _chunked(exact_distance, box_lo + uq * h, chunk)
-        del uq, unique
+        # The flat index is linear in the node: brick base + local offset. The distinct nodes
+        # are marked in a bitmap (not np.unique: its sort and inverse cost ~4x the keys).
+        brick_base = np.ravel_multi_index((bricks * B).T, dims)
+        local_offset = np.ravel_multi_index((local + 2).T, dims)
+        marked = np.zeros(int(np.prod(dims)), bool)
+        for k in range(0, len(bricks), 2048):
+            marked[(brick_base[k:k + 2048, None] + local_offset[None, :]).reshape(-1)] = True
+        unique = np.flatnonzero(marked)
+        del marked
+        values = np.empty(len(unique))
+        for k in range(0, len(unique), chunk):
+            uq = np.stack(np.unravel_index(unique[k:k + chunk], dims), axis=1) - 2
+            values[k:k + chunk] = exact_distance(box_lo + uq * h)
         queries += len(values)
-        inverse = inverse.astype(np.int32 if len(values) < 2 ** 31 else np.int64)
-        inverse = inverse.reshape(len(bricks), -1)
         coeffs = np.empty((len(bricks), B + 3, B + 3, B + 3), np.float32)
         kink_error = np.empty((len(bricks), B, B, B), np.float32)
         for k in range(0, len(bricks), 2048):  # bounded memory: 2048 bricks at a time
-            samples = values[inverse[k:k + 2048]].reshape(-1, B + 5, B + 5, B + 5)
+            flat = (brick_base[k:k + 2048, None] + local_offset[None, :]).reshape(-1)
+            samples = values[np.searchsorted(unique, flat)].reshape(-1, B + 5, B + 5, B + 5)
             coeffs[k:k + 2048] = _quasi_interpolate(samples, axes=(1, 2, 3))
             # Only cells that can hold a point within the band of the wall need the target.
             corners = np.abs(samples[:, 2:B + 3, 2:B + 3, 2:B + 3])
@@ -343,7 +346,7 @@ class SmoothSignedDistance:
             near_wall = corners <= band + 0.5 * np.sqrt(3.0) * h  # 1-Lipschitz
             kink_error[k:k + 2048] = np.where(near_wall,
                                               KINK_ERROR_PER_JUMP * kink_jump(samples), 0.0)
-        del inverse, values
+        del unique, values
         coarse = _quasi_interpolate(coarse_samples, axes=(0, 1, 2))
         field = cls(box_lo, h, B, brick_index, coeffs, coarse, band)
         fine_queries = 0

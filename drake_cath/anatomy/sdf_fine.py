@@ -221,9 +221,7 @@ def fine_level(field, exact_distance, bricks, kink_error, tolerance, chunk) -> F
     dims = grid * W + 1
     keys = (np.ravel_multi_index((tiles * W).T, dims)[:, None]
             + np.ravel_multi_index(block.T, dims)[None, :]).reshape(-1)
-    unique, inverse = np.unique(keys, return_inverse=True)
-    del keys
-    inverse = inverse.astype(np.int32 if len(unique) < 2 ** 31 else np.int64)
+    unique = np.unique(keys)  # (its inverse would cost twice the keys again)
     residual = np.empty(len(unique))
     for k in range(0, len(unique), chunk):  # bounded memory: (n, 3) arrays per chunk only
         j = np.stack(np.unravel_index(unique[k:k + chunk], dims), axis=1)
@@ -231,9 +229,11 @@ def fine_level(field, exact_distance, bricks, kink_error, tolerance, chunk) -> F
         coarse, ok = _coarse_at(field, j / ratio)
         residual[k:k + chunk] = np.where(ok, exact - coarse, 0.0)
     queries = len(unique)
-    del unique
-    V = np.concatenate([residual[inverse], np.zeros((W + 1) ** 3)])  # last block: no tile
-    del inverse, residual
+    V = np.zeros(len(keys) + (W + 1) ** 3)  # the last block (zeros) stands for no tile
+    for k in range(0, len(keys), chunk):
+        part = keys[k:k + chunk]
+        V[k:k + len(part)] = residual[np.searchsorted(unique, part)]
+    del keys, unique, residual
 
     # Nodes -2..W+2 of a tile come from its own block (0..W) or its neighbours' (per axis).
     q = np.arange(-2, W + 3)
