@@ -5,7 +5,9 @@ Both runs start cold (the serial run loads its world in-process, the pool's work
 theirs), so the ratio includes the pool's start-up. The plan is a fixed control sequence
 on the default LCCA scenario (both tools advanced together into the arch, in contact), or
 the plan in $DRAKE_CATH_STUDY_BENCH_PLAN (with $DRAKE_CATH_STUDY_BENCH_SCENARIO).
-Each figure is one run: a full grid takes minutes on 2 cores.
+Each figure is one run, with SNOPT (the reference solver, ~0.1-0.5 s a step) and with the
+fast path (a few ms a step, where the pool's start-up, ~3-4 s per worker to import Drake and
+load the anatomy, dominates a 37-point grid).
 """
 
 import os
@@ -46,29 +48,33 @@ def run(args) -> dict:
         spec = GridSpec()
         spec.joint.pairs = []
         points = grid_points(spec)
-        source = study_exec.WorldSource(str(scenario), str(plan), spec.frame)
-        times, rows = {}, {}
-        for name in ("serial", "pool"):
-            study_exec._WORLD, study_exec._WORLD_KEY = None, None  # cold, like a fresh command
-            collected = {}
-            start = time.perf_counter()
-            if name == "serial":
-                study_exec.run_serial(source, points, lambda p, r: collected.__setitem__(p, r))
-            else:
-                study_exec.run_pool(source, points, workers,
-                                    lambda p, r: collected.__setitem__(p, r))
-            times[name] = time.perf_counter() - start
-            rows[name] = collected
-        same = all(rows["serial"][p]["success"] == rows["pool"][p]["success"]
-                   and rows["serial"][p]["tip_error_mm"] == rows["pool"][p]["tip_error_mm"]
-                   for p in points)
-        per_point = [r["seconds"] for r in rows["serial"].values()]
-        return {"one_axis_grid": {
-            "points": len(points), "plan_steps": len(rows["serial"][points[0]]["tips_mm"]),
+        return {f"one_axis_grid_{solver}": _serial_vs_pool(
+            study_exec.WorldSource(str(scenario), str(plan), spec.frame, solver), points,
+            workers) for solver in ("snopt", "fast")}
+
+
+def _serial_vs_pool(source, points, workers: int) -> dict:
+    from drake_cath import study_exec
+    times, rows = {}, {}
+    for name in ("serial", "pool"):
+        study_exec._WORLD, study_exec._WORLD_KEY = None, None  # cold, like a fresh command
+        collected = {}
+        start = time.perf_counter()
+        if name == "serial":
+            study_exec.run_serial(source, points, lambda p, r: collected.__setitem__(p, r))
+        else:
+            study_exec.run_pool(source, points, workers,
+                                lambda p, r: collected.__setitem__(p, r))
+        times[name] = time.perf_counter() - start
+        rows[name] = collected
+    same = all(rows["serial"][p]["success"] == rows["pool"][p]["success"]
+               and rows["serial"][p]["tip_error_mm"] == rows["pool"][p]["tip_error_mm"]
+               for p in points)
+    per_point = [r["seconds"] for r in rows["serial"].values()]
+    return {"points": len(points), "plan_steps": len(rows["serial"][points[0]]["tips_mm"]),
             "workers": workers, "serial_s": round(times["serial"], 3),
             "pool_s": round(times["pool"], 3),
             "ratio": round(times["serial"] / times["pool"], 3),
             "median_point_s": round(statistics.median(per_point), 3),
-            "identical_results": same,
-            "load_average": round(os.getloadavg()[0], 2),
-            "successes": sum(r["success"] for r in rows["serial"].values())}}
+            "identical_results": same, "load_average": round(os.getloadavg()[0], 2),
+            "successes": sum(r["success"] for r in rows["serial"].values())}
