@@ -125,13 +125,7 @@ class CompiledSmoothLumen:
     def _evaluate(self, p_W, want_hessian):
         f = self.field
         p = (np.atleast_2d(p_W) - self.p_WA) @ self.R_WA
-        u = (p - f.origin) / f.h
-        cell = np.floor(u).astype(np.int64)
-        brick = cell // f.brick
-        in_box = np.all((brick >= 0) & (brick < f.num_bricks), axis=1)
-        ids = np.full(len(p), -1, np.int64)
-        b = brick[in_box]
-        ids[in_box] = f.brick_index[b[:, 0], b[:, 1], b[:, 2]]
+        u, cell, brick, ids = f.locate(p)
         fine = ids >= 0
         base = ids * f._strides[0] * self.size + (cell - brick * f.brick) @ f._strides
         d, g, H = fk.tricubic(self.coeffs, np.where(fine, base, 0), self.size, u - cell, f.h,

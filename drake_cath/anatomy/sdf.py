@@ -181,8 +181,9 @@ class SmoothSignedDistance:
         return mask, base, uf - fine_cell
 
     # -- evaluation ---------------------------------------------------------------------------
-    def __call__(self, p_A) -> tuple[np.ndarray, np.ndarray]:
-        p = np.atleast_2d(np.asarray(p_A, float))
+    def locate(self, p):
+        """Grid coordinates u, cell and brick indices of points p (n, 3) in the anatomy frame,
+        and each point's stored-brick id (-1 outside the narrow band)."""
         u = (p - self.origin) / self.h
         cell = np.floor(u).astype(np.int64)
         brick = cell // self.brick
@@ -190,6 +191,11 @@ class SmoothSignedDistance:
         ids = np.full(len(p), -1, np.int64)
         b = brick[in_box]
         ids[in_box] = self.brick_index[b[:, 0], b[:, 1], b[:, 2]]
+        return u, cell, brick, ids
+
+    def __call__(self, p_A) -> tuple[np.ndarray, np.ndarray]:
+        p = np.atleast_2d(np.asarray(p_A, float))
+        u, cell, brick, ids = self.locate(p)
         fine = ids >= 0
         d = np.empty(len(p))
         grad = np.empty_like(p)
@@ -219,14 +225,7 @@ class SmoothSignedDistance:
 
     def refined(self, p_A) -> np.ndarray:
         """True where the fine correction level adds to the coarse spline."""
-        p = np.atleast_2d(np.asarray(p_A, float))
-        u = (p - self.origin) / self.h
-        cell = np.floor(u).astype(np.int64)
-        brick = cell // self.brick
-        in_box = np.all((brick >= 0) & (brick < self.num_bricks), axis=1)
-        ids = np.full(len(p), -1, np.int64)
-        ids[in_box] = self.brick_index[tuple(brick[in_box].T)]
-        return self.fine_lookup(u, cell, brick, ids)[0]
+        return self.fine_lookup(*self.locate(np.atleast_2d(np.asarray(p_A, float))))[0]
 
     def _coarse_eval(self, p):
         H = self.brick * self.h
@@ -255,13 +254,7 @@ class SmoothSignedDistance:
         """∇²d (n, 3, 3) of the fine field; zero where only the conservative fallback
         answers (outside the band, where a tool never rests)."""
         p = np.atleast_2d(np.asarray(p_A, float))
-        u = (p - self.origin) / self.h
-        cell = np.floor(u).astype(np.int64)
-        brick = cell // self.brick
-        in_box = np.all((brick >= 0) & (brick < self.num_bricks), axis=1)
-        ids = np.full(len(p), -1, np.int64)
-        b = brick[in_box]
-        ids[in_box] = self.brick_index[b[:, 0], b[:, 1], b[:, 2]]
+        u, cell, brick, ids = self.locate(p)
         fine = ids >= 0
         H = np.zeros((len(p), 3, 3))
         if fine.any():
