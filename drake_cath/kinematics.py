@@ -147,6 +147,11 @@ class ChainState:
         return J.reshape(J.shape[0], 3, -1)
 
 
+def unit(v) -> np.ndarray:
+    v = np.asarray(v, float)
+    return v / np.linalg.norm(v)
+
+
 def rotation_about_z(theta):
     c, s = np.cos(theta), np.sin(theta)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

@@ -31,6 +31,7 @@ from pydrake.common.eigen_geometry import AngleAxis
 
 from drake_cath.config import load_typed
 from drake_cath.errors import ConfigError
+from drake_cath.kinematics import unit
 
 MM = 1e-3
 AXES = ("a_mm", "b_mm", "alpha_deg")
@@ -153,7 +154,7 @@ def check_grid_spec(spec: GridSpec, where: str = "grid") -> GridSpec:
         if len(v) != 3 or not np.linalg.norm(v) > 0:
             raise ConfigError(f"{where}: frame.{name} must be a non-zero [x, y, z] in the "
                               f"anatomy frame.")
-    lateral, axial = _unit(f.lateral), _unit(f.axial)
+    lateral, axial = unit(f.lateral), unit(f.axial)
     if abs(lateral @ axial) > 0.99:
         raise ConfigError(f"{where}: frame.lateral and frame.axial are (nearly) parallel; "
                           f"give two directions spanning the coronal plane.")
@@ -206,11 +207,6 @@ def grid_points(spec: GridSpec) -> list[GridPoint]:
     return points
 
 
-def _unit(v) -> np.ndarray:
-    v = np.asarray(v, float)
-    return v / np.linalg.norm(v)
-
-
 @dataclasses.dataclass
 class CoronalFrame:
     """ê_a, ê_b, n and the rotation centre c in frame A (m)."""
@@ -222,8 +218,8 @@ class CoronalFrame:
 
     @classmethod
     def from_spec(cls, frame: PerturbationFrame, landmarks_A: dict) -> "CoronalFrame":
-        e_b = _unit(frame.axial)
-        e_a = _unit(np.asarray(frame.lateral, float) - (np.asarray(frame.lateral) @ e_b) * e_b)
+        e_b = unit(frame.axial)
+        e_a = unit(np.asarray(frame.lateral, float) - (np.asarray(frame.lateral) @ e_b) * e_b)
         if frame.center_mm is not None:
             c, name = np.asarray(frame.center_mm, float) * MM, "center_mm"
         elif frame.center in landmarks_A:

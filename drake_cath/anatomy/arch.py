@@ -42,6 +42,7 @@ from scipy.optimize import brentq
 
 from drake_cath.anatomy.arch_mesh import SAMPLE_SPACING_MM, Tube, mesh_tubes, resample_polyline
 from drake_cath.errors import DrakeCathError
+from drake_cath.kinematics import unit
 
 ARCH_TYPES = ("I", "II", "III", "bovine")
 FILE_STEMS = {"I": "arch_type1", "II": "arch_type2", "III": "arch_type3", "bovine": "arch_bovine"}
@@ -114,11 +115,6 @@ def params_for_type(arch_type: str) -> ArchParams:
     return bovine
 
 
-def _unit(v) -> np.ndarray:
-    v = np.asarray(v, float)
-    return v / np.linalg.norm(v)
-
-
 @dataclasses.dataclass
 class ArchGeometry:
     """Centrelines, radii and landmarks of one arch, all in frame A, mm."""
@@ -169,7 +165,7 @@ def branch_tube(bp: BranchParams, start: np.ndarray, parent: Tube,
     over `turn_mm`. Returns the tube and the index of its ostium (first sample outside)."""
     inclination = np.radians(bp.takeoff_inclination_deg)
     d0 = np.sin(inclination) * u_A + np.array([0.0, 0.0, np.cos(inclination)])
-    d1 = _unit(bp.direction_distal)
+    d1 = unit(bp.direction_distal)
     straight = start + np.outer(np.arange(0.0, 60.0, SAMPLE_SPACING_MM), d0)
     inside = _inside_tube(parent, straight)
     if inside.all():
@@ -246,13 +242,13 @@ def _landmarks(g: ArchGeometry) -> dict:
     lsa_ostium_z = g.branches["LSA"].points_mm[g.ostium_index["LSA"], 2]
     i_desc = g.arch_range[1] + int(np.argmin(np.abs(
         aorta.points_mm[g.arch_range[1]:, 2] - (lsa_ostium_z - p.start_below_lsa_mm))))
-    tangent = _unit(aorta.points_mm[i_desc - 4] - aorta.points_mm[i_desc])  # toward the arch
+    tangent = unit(aorta.points_mm[i_desc - 4] - aorta.points_mm[i_desc])  # toward the arch
     # Tips bend toward the ascending aorta at rotation 0 (perpendicular to the axis).
     bend = -g.u_A - np.dot(-g.u_A, tangent) * tangent
     i_apex = (g.arch_range[0] + g.arch_range[1]) // 2
     i_asc = g.arch_range[0] // 2
     landmarks = {
-        "start": dict(point=aorta.points_mm[i_desc], direction=tangent, bend_reference=_unit(bend),
+        "start": dict(point=aorta.points_mm[i_desc], direction=tangent, bend_reference=unit(bend),
                       radius=aorta.radii_mm[i_desc]),
         "target": dict(point=_point_past_ostium(g, "LCCA", p.target_depth_mm)),
         "avoid_LSA": dict(point=_point_past_ostium(g, "LSA", p.avoid_depth_mm)),
