@@ -28,6 +28,7 @@ import weakref
 from typing import Optional
 
 import numpy as np
+from pydrake.solvers import SnoptSolver
 from scipy.linalg.lapack import dpotrf, dtrtrs
 
 from drake_cath import fast_kernels as fk
@@ -52,6 +53,7 @@ class FastOptions:
     converged_violation: float = 1e-7  # Σ wall violation, in segment lengths (~1e-10 m)
     max_step_rad: float = 0.5  # per component; longer QP steps are shortened
     qp_iterations: int = 400
+    fallback_major_iterations: int = 300
     qp_tolerance: float = 1e-13  # linearised clearance, in segment lengths
 
 
@@ -454,7 +456,7 @@ def solve_fast(statics, problem, warm_start, start_time: float,
     else:
         reason = out.status
     prog, gamma = statics.build_program(problem)
-    snopt = statics._solver.Solve(prog, guess, statics.solver_options())
+    snopt = statics._solver.Solve(prog, guess, _fallback_options(statics, options))
     result = statics.make_result(
         problem, snopt.GetSolution(gamma), snopt.is_success(),
         f"fast failed ({reason}); snopt: {_status_text(snopt)}",
@@ -468,6 +470,15 @@ def solve_fast(statics, problem, warm_start, start_time: float,
         except (StopIteration, RuntimeError):
             pass
     return result
+
+
+def _fallback_options(statics, options: Optional[FastOptions]):
+    # A step the SQP could not take is usually a jump between equilibria; capping SNOPT's
+    # major iterations bounds its cost (unbounded, one such solve took > 10 min at M ~ 100).
+    solver_options = statics.solver_options()
+    limit = (options or FastOptions()).fallback_major_iterations
+    solver_options.SetOption(SnoptSolver.id(), "Major iterations limit", limit)
+    return solver_options
 
 
 def _attach_forces(statics, problem, result, lam):

@@ -63,3 +63,27 @@ def test_centreline_landmarks_are_rounded_from_below(arch):
     exact = arch.exact_signed_distance(p)
     assert np.all(d <= exact + 0.01 * MM)
     assert np.all(exact - d <= 0.23 * 2 * arch.field.h)
+
+
+def test_guidewire_inserted_60_mm_rests_on_the_arch_wall(arch):
+    """The paper's guidewire pushed quasi-statically (one segment per step) 60 mm up the
+    default arch from its start pose meets the outer wall of the arch: an equilibrium in
+    contact whose exact-mesh penetration is <= 0.05 mm. SNOPT, the reference solver, takes
+    the last step to the same shape."""
+    from drake_cath.statics import TelescopingStatics
+    from drake_cath.tools import load_tool
+    wire = load_tool("radifocus_glidewire_035")
+    l = 1.25 * MM
+    fast, snopt = (TelescopingStatics([wire], l, arch.p_WB, arch.R_WB, arch.lumen, solver=s)
+                   for s in ("fast", "snopt"))
+    result, previous = None, None
+    for segments in range(8, round(60 * MM / l) + 1):
+        previous, result = result, fast.solve([segments], [0.0], warm_start=result)
+        assert result.success, result.status
+    assert len(result.contact_nodes) > 0
+    clearance = arch.exact_signed_distance(result.p_W[1:]) - wire.radius_m
+    assert np.min(clearance) >= -0.05 * MM
+    assert np.min(clearance) <= 0.05 * MM  # touching, by the exact distance
+    reference = snopt.solve([result.segments[0]], [0.0], warm_start=previous)
+    assert reference.success, reference.status
+    assert np.max(np.abs(reference.p_W - result.p_W)) <= 1e-3 * MM

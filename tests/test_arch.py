@@ -79,14 +79,15 @@ def test_landmarks_inside_and_where_the_task_needs_them(bundled):
     k = int(np.argmin(np.linalg.norm(lcca.points_mm - spec.target.point, axis=1)))
     assert 15.0 <= np.sum(np.linalg.norm(np.diff(lcca.points_mm[j:k + 1], axis=0), axis=1)) <= 25.0
     assert np.linalg.norm(np.diff(lcca.points_mm[j:], axis=0), axis=1).sum() >= 40.0
-    # Start 75-90 mm below the LSA ostium, pointing up the descending aorta.
+    # Start at the base of the descending aorta, pointing up it: 45 mm below the LSA ostium,
+    # or at the arch's foot (z = 0) where the ostium is higher (types II, III).
     lsa_ostium = g.branches["LSA"].points_mm[g.ostium_index["LSA"]]
-    assert 75.0 <= lsa_ostium[2] - spec.start.point[2] <= 90.0
+    assert spec.start.point[2] == pytest.approx(min(lsa_ostium[2] - 45.0, 0.0), abs=1.0)
     assert np.dot(spec.start.direction, [0, 0, 1]) > 0.99
     assert abs(np.dot(spec.start.direction, spec.start.bend_reference)) < 1e-3
     # The straight descending aorta holds the introducer's 40 mm behind the start and the
     # tools' first mm; the aortic centreline from there on is lumen for 100 mm.
-    line = np.asarray(spec.start.point) + np.outer(np.linspace(-40, 35, 16), spec.start.direction)
+    line = np.asarray(spec.start.point) + np.outer(np.linspace(-40, 25, 14), spec.start.direction)
     assert mesh.contains(line).all()
     i_start = int(np.argmin(np.linalg.norm(g.aorta.points_mm - spec.start.point, axis=1)))
     path = g.aorta.points_mm[i_start - 400:i_start:20]  # 100 mm toward the arch

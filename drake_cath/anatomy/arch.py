@@ -84,7 +84,9 @@ class ArchParams:
     # Arc lengths along the aortic centreline from the BCA origin to the LCCA and LSA.
     lcca_spacing_mm: float = 14.0
     lsa_spacing_mm: float = 28.0
-    start_below_lsa_mm: float = 80.0
+    # The introducer at the base of the descending aorta (the paper's start, sec. IV): close
+    # enough that 12.5 mm + the robot's 100 mm stroke reach 20 mm into the LCCA.
+    start_below_lsa_mm: float = 45.0
     target_depth_mm: float = 20.0  # target: this far into the LCCA past its ostium
     target_tolerance_mm: float = 2.0
     avoid_depth_mm: float = 10.0  # avoid spheres: this far into the LSA and the BCA
@@ -240,9 +242,10 @@ def _landmarks(g: ArchGeometry) -> dict:
     p = g.params
     aorta = g.aorta
     lsa_ostium_z = g.branches["LSA"].points_mm[g.ostium_index["LSA"], 2]
-    i_desc = g.arch_range[1] + int(np.argmin(np.abs(
-        aorta.points_mm[g.arch_range[1]:, 2] - (lsa_ostium_z - p.start_below_lsa_mm))))
-    tangent = unit(aorta.points_mm[i_desc - 4] - aorta.points_mm[i_desc])  # toward the arch
+    # On the straight descending aorta, at the arch's foot at the highest (types II/III).
+    i_desc = g.arch_range[1] + 1 + int(np.argmin(np.abs(
+        aorta.points_mm[g.arch_range[1] + 1:, 2] - (lsa_ostium_z - p.start_below_lsa_mm))))
+    tangent = unit(aorta.points_mm[i_desc] - aorta.points_mm[i_desc + 4])  # toward the arch
     # Tips bend toward the ascending aorta at rotation 0 (perpendicular to the axis).
     bend = -g.u_A - np.dot(-g.u_A, tangent) * tangent
     i_apex = (g.arch_range[0] + g.arch_range[1]) // 2

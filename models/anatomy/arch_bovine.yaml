@@ -5,7 +5,7 @@ mesh: arch_bovine.obj
 units: mm
 sha256: f5deb122491318d93767df04161fff83c5b5b3b0185c0684188b1a62f700c3c9
 start:
-  point: [26.812, 22.498, -37.087]
+  point: [26.812, 22.498, -1.858]
   direction: [0.0, 0.0, 1.0]
   bend_reference: [-0.766, -0.643, 0.0]
 target:
@@ -27,8 +27,8 @@ branches:
   point: [0.03, 0.025, 32.0]
   radius_mm: 13.85
 - name: descending_aorta
-  point: [26.812, 22.498, -37.087]
-  radius_mm: 12.33
+  point: [26.812, 22.498, -1.858]
+  radius_mm: 13.0
 - name: BCA
   point: [-22.41, -14.643, 60.734]
   radius_mm: 6.05

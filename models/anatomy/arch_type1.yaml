@@ -5,7 +5,7 @@ mesh: arch_type1.obj
 units: mm
 sha256: ca4860af8f54e27bec5013cfc5342b9a80ab5301ba83e2849a94dd4cf6dfe629
 start:
-  point: [26.812, 22.498, -37.087]
+  point: [26.812, 22.498, -1.858]
   direction: [0.0, 0.0, 1.0]
   bend_reference: [-0.766, -0.643, 0.0]
 target:
@@ -27,8 +27,8 @@ branches:
   point: [0.03, 0.025, 32.0]
   radius_mm: 13.85
 - name: descending_aorta
-  point: [26.812, 22.498, -37.087]
-  radius_mm: 12.33
+  point: [26.812, 22.498, -1.858]
+  radius_mm: 13.0
 - name: BCA
   point: [-18.624, -14.577, 51.49]
   radius_mm: 6.05

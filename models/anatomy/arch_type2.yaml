@@ -5,7 +5,7 @@ mesh: arch_type2.obj
 units: mm
 sha256: 524da3ed77625c7f82982a6336d953b18fed402d5707d99e9f8ddfb771384cef
 start:
-  point: [26.812, 22.498, -28.265]
+  point: [26.812, 22.498, -0.267]
   direction: [0.0, 0.0, 1.0]
   bend_reference: [-0.766, -0.643, 0.0]
 target:
@@ -27,8 +27,8 @@ branches:
   point: [0.101, 0.084, 38.0]
   radius_mm: 13.85
 - name: descending_aorta
-  point: [26.812, 22.498, -28.265]
-  radius_mm: 12.35
+  point: [26.812, 22.498, -0.267]
+  radius_mm: 13.04
 - name: BCA
   point: [-26.844, -21.474, 49.996]
   radius_mm: 6.05

@@ -5,7 +5,7 @@ mesh: arch_type3.obj
 units: mm
 sha256: 081a39ad3943af2b3d1a7385830f524934588b47890e529b659429754f9e70f7
 start:
-  point: [26.812, 22.498, -20.579]
+  point: [26.812, 22.498, -0.339]
   direction: [0.0, 0.0, 1.0]
   bend_reference: [-0.766, -0.643, 0.0]
 target:
@@ -27,8 +27,8 @@ branches:
   point: [0.025, 0.021, 46.0]
   radius_mm: 13.85
 - name: descending_aorta
-  point: [26.812, 22.498, -20.579]
-  radius_mm: 12.47
+  point: [26.812, 22.498, -0.339]
+  radius_mm: 13.04
 - name: BCA
   point: [-31.86, -25.683, 48.714]
   radius_mm: 6.05
