@@ -30,6 +30,8 @@ from drake_cath.tools import ToolSpec, segment_properties
 CONTACT_TOLERANCE_M = 1e-6
 # A solve whose worst wall violation exceeds this is a failure (tighter than any check).
 FEASIBILITY_TOLERANCE_M = 1e-8
+# The largest rotation of a tool between two solves of one quasi-static move (see `move`).
+MAX_SUBSTEP_ROTATION_RAD = np.radians(10.0)
 
 
 @dataclasses.dataclass
@@ -216,6 +218,35 @@ class TelescopingStatics:
             options.SetOption(iid, "max_iter", 3000)
             options.SetOption(iid, "print_level", 0)
         return options
+
+    def move(self, previous: Optional[StaticsResult], segments: Sequence[int],
+             rotations_rad: Sequence[float]) -> StaticsResult:
+        """The quasi-static move of the real tools from `previous`'s equilibrium (None: cold,
+        the tools inserted straight) to (segments, rotations): solved through intermediate
+        configurations, at most one segment and MAX_SUBSTEP_ROTATION_RAD per tool apart, each
+        warm-started from the last. One solve across a larger move can land on another branch
+        of equilibria (a snap-through the real wire would not take), and which branch it
+        finds then depends on rounding; the sub-steps follow the branch the wire is on. Every
+        plan step, replay and study uses this, so a plan replays as it was planned."""
+        if previous is None or not previous.success:
+            return self.solve(segments, rotations_rad)
+        m0, t0 = np.asarray(previous.segments), np.asarray(previous.rotations_rad, float)
+        m1, t1 = np.asarray(segments), np.asarray(rotations_rad, float)
+        n = max(1, int(np.max(np.abs(m1 - m0))),
+                int(np.ceil(np.max(np.abs(t1 - t0)) / MAX_SUBSTEP_ROTATION_RAD - 1e-9)))
+        result, elapsed = previous, 0.0
+        for k in range(1, n + 1):
+            m_k = m1 if k == n else np.rint(m0 + (m1 - m0) * k / n).astype(int)
+            t_k = t1 if k == n else t0 + (t1 - t0) * k / n
+            result = self.solve([int(m) for m in m_k], [float(t) for t in t_k],
+                                warm_start=result)
+            elapsed += result.solve_time_s
+            if not result.success:
+                if k < n:
+                    result.status = f"sub-step {k}/{n} of the move: {result.status}"
+                break
+        result.solve_time_s = elapsed
+        return result
 
     def solve(self, segments: Sequence[int], rotations_rad: Sequence[float],
               warm_start=None, tip_force_W=None) -> StaticsResult:

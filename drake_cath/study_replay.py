@@ -146,7 +146,7 @@ def replay_point(world: ReplayWorld, point: GridPoint) -> dict:
     previous, tips, distances, penetration = None, [], [], 0.0
     n = len(world.segments)
     for k, (segments, rotations) in enumerate(zip(world.segments, world.rotations_rad)):
-        result = statics.solve(segments, rotations, warm_start=previous)
+        result = statics.move(previous, segments, rotations)
         row["solver"] = result.solver
         if not result.success:
             row["failure"] = f"solver failed at step {k}/{n - 1}: {result.status}"

@@ -38,7 +38,7 @@ def setup():
 def direct_solves(statics, steps):
     results, previous = [], None
     for segments, rotations_deg in steps:
-        previous = statics.solve(segments, np.radians(rotations_deg).tolist(), previous)
+        previous = statics.move(previous, segments, np.radians(rotations_deg).tolist())
         assert previous.success
         results.append(previous)
     return results
@@ -58,7 +58,7 @@ def test_plan_source_is_piecewise_constant_in_time(setup):
                                    expected, rtol=0, atol=1e-15)
 
 
-def test_statics_system_equals_direct_warm_started_solves(setup):
+def test_statics_system_equals_direct_quasi_static_moves(setup):
     anatomy, statics, plan = setup
     station = build_diagram(plan, statics, anatomy, step_duration_s=STEP_S)
     simulator = Simulator(station.diagram)

@@ -139,7 +139,8 @@ def test_bundled_scenarios_load():
         s = load_scenario(path)
         assert s.anatomy_path().is_file() or "stEVE" in s.anatomy
         assert s.segment_length_mm == 1.25
-        assert math.isclose(s.initial_insertion_mm[1] - s.initial_insertion_mm[0], 15.0)
+        assert len(s.initial_insertion_mm) == len(s.tools)
+        assert all(d >= s.segment_length_mm for d in s.initial_insertion_mm)
 
 
 def _fast_solver_available() -> bool:

@@ -76,3 +76,22 @@ def test_infeasible_start_is_reported_not_returned_as_a_shape():
     assert not result.success
     assert result.p_W is None and result.gamma is None and result.p_tip_W is None
     assert result.max_violation_m > 1e-3
+
+
+def test_a_move_follows_the_quasi_static_path_in_sub_steps():
+    """statics.move from an equilibrium takes at most one segment and 10° per solve: a move
+    of 4 segments and 25° is the same as solving M+1, M+2, M+3, M+4 in turn with the rotation
+    shared out evenly (ceil(25/10) = 3 < 4 sub-steps)."""
+    statics, theta = torus_tube_case("fast")
+    start = statics.solve([30], [theta], warm_start=torus_centreline_guess(30))
+    assert start.success, start.status
+    turn = np.radians(25.0)
+    moved = statics.move(start, [34], [theta + turn])
+    by_hand = start
+    for k in range(1, 5):
+        by_hand = statics.solve([30 + k], [theta + turn * k / 4], warm_start=by_hand)
+    assert moved.success and by_hand.success
+    np.testing.assert_allclose(moved.p_W, by_hand.p_W, rtol=0, atol=1e-15)
+    # A move from nothing is a cold solve.
+    np.testing.assert_array_equal(statics.move(None, [30], [theta]).p_W,
+                                  statics.solve([30], [theta]).p_W)

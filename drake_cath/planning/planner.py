@@ -1,7 +1,8 @@
 """What every planning mode shares: the configuration space V = {M_j, θ_j}, DIR_KIN, the
 goal and avoid checks, the tree, the path and the Plan built from it.
 
-DIR_KIN solves the statics warm-started from the PARENT node's shape, so each tree edge is a
+DIR_KIN moves the tools quasi-statically from the PARENT node's shape (TelescopingStatics.move:
+sub-steps of one segment / 10° each, warm-started in turn), so each tree edge is a
 quasi-static move of the real wire from the parent's equilibrium, and the path from V(0) to
 any node replays exactly as a sequence of warm-started solves (`replay_steps`). V(0) itself is
 solved cold (the tools inserted straight, as an operator would).
@@ -245,7 +246,7 @@ class Planner:
         """Solves V from the parent's shape; returns the new node, or None if rejected."""
         segments, rotations = tuple(int(m) for m in segments), tuple(rotations)
         warm = parent.result if parent is not None else None
-        result = self.statics.solve(list(segments), list(rotations), warm_start=warm)
+        result = self.statics.move(warm, list(segments), list(rotations))
         parent_index = parent.index if parent is not None else -1
         self.tried.add((parent_index, (segments, rotations)))
         reason, penetration = self.check(result, segments)
@@ -297,8 +298,7 @@ class Planner:
         in the tree), or None if any is rejected or the last misses the goal."""
         out, previous = [], start
         for k, (segments, rotations) in enumerate(keys):
-            result = self.statics.solve(list(segments), list(rotations),
-                                        warm_start=previous.result)
+            result = self.statics.move(previous.result, list(segments), list(rotations))
             reason, penetration = self.check(result, segments)
             if reason:
                 return None, k + 1
@@ -345,7 +345,7 @@ def replay_steps(statics: TelescopingStatics, segments: Sequence[Sequence[int]],
     step warm-started from the previous step's shape (the same rule as DIR_KIN)."""
     results, previous = [], None
     for m, theta in zip(segments, rotations_rad):
-        result = statics.solve(list(m), list(theta), warm_start=previous)
+        result = statics.move(previous, list(m), list(theta))
         results.append(result)
         if not result.success:
             break

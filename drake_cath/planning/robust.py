@@ -6,22 +6,24 @@ move) is feasible in the nominal anatomy AND in every sampled perturbed anatomy:
 runs each configuration in every sample, each warm-started from the parent's shape in that
 same sample, and rejects the node when any sample's solve fails, enters an avoid region or
 penetrates the exact wall. The goal counts as reached only when the tip is within ε of the
-target in every sample; a node's distance is the worst over the samples, which is what the
-paper mode's nearest-node bookkeeping and the guided mode's best-node choice then use (the
-guided mode's geodesic heuristic stays the nominal one).
+target in every sample. A node's distance is the worst over the samples, and in the guided
+mode so is its priority: the nominal geodesic field read at each sample's shape, moved back
+into the nominal vessels. Near misses then steer the search, and the goal test and the
+"near the goal" single-segment moves see the worst tip.
 
 This wraps the planner's own modes (drake_cath.planning.rrt.PaperRRT,
-drake_cath.planning.guided.GuidedSearch) without changing them: the mixin overrides only
-`dir_kin`. The written plan carries the nominal tips (so its nominal replay reproduces
-them) and, under `robust`, the samples and the worst tip error over them.
+drake_cath.planning.guided.GuidedSearch) without changing them: the mixin overrides
+`dir_kin`, the guided priority and the shortcut's re-solve (`replay_from`), so a shortened
+plan is checked in every sample too. The written plan carries the nominal tips (so its
+nominal replay reproduces them) and, under `robust`, the samples and the worst tip error.
 
 Samples: the grid spec's `robust.samples` ([a_mm, b_mm, alpha_deg] each), or, when that list
-is empty and a nominal study exists, `adaptive_samples`: on the lateral and rotation axes,
-the ends of the nominal plan's tolerance ranges (to keep them) and the first failing grid
-point beyond each end (to widen them).
+is empty and a nominal study exists, `adaptive_samples`: the ends of the nominal plan's
+tolerance ranges (to keep them) and the near misses just beyond them (to widen them).
 """
 
 import dataclasses
+import math
 from pathlib import Path
 from typing import Optional
 
@@ -37,27 +39,31 @@ class Sample:
     label: str
     statics: object
     task: Task
+    # Maps a point of this sample's world to where it sits relative to the nominal vessels.
+    X_nominal_from_moved: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.eye(4))
+
+    def moved_field(self, field) -> "MovedField":
+        return MovedField(field, self.X_nominal_from_moved)
 
 
 class RobustMixin:
-    """Overrides DIR_KIN so a node must work in every sample (module doc)."""
+    """A node must work in every sample; the search is steered by the worst sample (module
+    doc). Each node carries `sample_results`, its equilibrium in each sample."""
 
     samples: list[Sample]
 
     def init_samples(self, samples: list[Sample]):
         self.samples = samples
-        self.sample_results: dict[int, list] = {}
         self.robust_rejections: dict[str, int] = {}
 
-    def dir_kin(self, parent: Optional[Node], segments, rotations) -> Optional[Node]:
-        node = super().dir_kin(parent, segments, rotations)
-        if node is None:
-            return None
-        segments, rotations = list(node.segments), list(node.rotations_rad)
-        results, worst, reason = [], node.distance_m, ""
+    def solve_samples(self, parent: Optional[Node], segments, rotations):
+        """(results per sample, worst tip distance, "" or why a sample rejects the move)."""
+        results, worst = [], 0.0
         for k, sample in enumerate(self.samples):
-            warm = self.sample_results[parent.index][k] if parent is not None else None
-            r = sample.statics.solve(segments, rotations, warm_start=warm)
+            warm = parent.sample_results[k] if parent is not None else None
+            r = sample.statics.move(warm, list(segments), list(rotations))
+            reason = ""
             if not r.success:
                 reason = f"robust: statics failed at {sample.label}"
             else:
@@ -69,19 +75,64 @@ class RobustMixin:
             if reason:
                 self.robust_rejections[sample.label] = \
                     self.robust_rejections.get(sample.label, 0) + 1
-                self._undo(node, reason)
-                return None
+                return results, math.inf, reason
             results.append(r)
             worst = max(worst, float(np.linalg.norm(r.p_tip_W - sample.task.p_W_target)))
-        self.sample_results[node.index] = results
-        node.nominal_distance_m = node.distance_m
-        node.distance_m = worst
-        reached = worst < self.task.tolerance_m
+        return results, worst, ""
+
+    def dir_kin(self, parent: Optional[Node], segments, rotations) -> Optional[Node]:
+        node = super().dir_kin(parent, segments, rotations)
+        if node is None:
+            return None
+        results, worst, reason = self.solve_samples(parent, node.segments, node.rotations_rad)
+        if reason:
+            self._undo(node, reason)
+            return None
+        self._make_robust(node, results, worst)
+        reached = node.distance_m < self.task.tolerance_m
         if self.goal is node and not reached:
             self.goal = None
         elif self.goal is None and reached:
             self.goal = node
         return node
+
+    @staticmethod
+    def _make_robust(node: Node, results, worst: float):
+        node.sample_results = results
+        node.nominal_distance_m = node.distance_m
+        node.distance_m = max(node.distance_m, worst)
+
+    def replay_from(self, start: Node, keys):
+        """The shortcut's re-solve (Planner.replay_from) in the nominal anatomy and every
+        sample: a shortened plan must stay robust."""
+        out, previous = [], start
+        for k, (segments, rotations) in enumerate(keys):
+            result = self.statics.move(previous.result, list(segments), list(rotations))
+            reason, penetration = self.check(result, segments)
+            if not reason:
+                results, worst, reason = self.solve_samples(previous, segments, rotations)
+            if reason:
+                return None, k + 1
+            node = Node(-1, -1, tuple(segments), tuple(rotations), result,
+                        float(np.linalg.norm(result.p_tip_W - self.task.p_W_target)),
+                        penetration, previous.depth + 1)
+            self._make_robust(node, results, worst)
+            out.append(node)
+            previous = node
+        return (out if out and out[-1].distance_m < self.task.tolerance_m else None), len(keys)
+
+    def heuristic(self, node: Node) -> float:
+        """The guided mode's priority, worst over the nominal anatomy and the samples: the
+        nominal geodesic field read at each sample's shape moved back into the nominal
+        vessels (a rigid motion carries the field along)."""
+        nominal_field, worst = self.geodesic, super().heuristic(node)
+        try:
+            for sample, result in zip(self.samples, node.sample_results):
+                self.geodesic = sample.moved_field(nominal_field)
+                worst = max(worst, super().heuristic(dataclasses.replace(node, result=result)))
+        finally:
+            self.geodesic = nominal_field
+        return worst
 
     def _undo(self, node: Node, reason: str):
         """Takes back the node the nominal DIR_KIN just added."""
@@ -95,6 +146,17 @@ class RobustMixin:
             self.goal = None
 
 
+class MovedField:
+    """A field of the nominal anatomy read in a moved one: f(X_nominal_from_moved · p_W)."""
+
+    def __init__(self, field, X_WW: np.ndarray):
+        self.field, self.R, self.p = field, X_WW[:3, :3], X_WW[:3, 3]
+        self.spacing_m = field.spacing_m
+
+    def __call__(self, p_W) -> np.ndarray:
+        return self.field(np.atleast_2d(p_W) @ self.R.T + self.p)
+
+
 def _penetration_m(sample: Sample, result) -> float:
     if sample.task.exact_signed_distance is None:
         return max(0.0, result.max_violation_m)
@@ -103,20 +165,19 @@ def _penetration_m(sample: Sample, result) -> float:
     return float(max(0.0, np.max(problem.node_radius[1:] - d)))
 
 
-def adaptive_samples(rows, tolerance_mm: float, axes=("a_mm", "alpha_deg"),
+def adaptive_samples(rows, tolerance_mm: float, axes=("a_mm", "b_mm", "alpha_deg"),
                      near_miss_factor: float = 3.0) -> list[list[float]]:
     """Where the nominal plan's one-axis tolerance ranges end: each non-zero end of a range
     (to keep it) and the first failing grid point beyond each end (to widen it), if the
     nominal plan only just missed there: it stalled with the tip within near_miss_factor·ε
     of the target. A point where the tools took another branch needs another route through
     the arch, which a sample set that demands it everywhere at once rarely leaves room for
-    (measured on the default arch: five samples including such points left the robust
+    (measured on the old default arch: five samples including such points left the robust
     search stuck 21.5 mm from the goal after 75 explored configurations).
 
-    Only the lateral and rotation axes by default. An axial shift moves the target along
-    the insertion direction while an open-loop tip stays where the insertion put it in the
-    world, so whatever the plan its b range spans about 2ε (ε the target tolerance):
-    samples on both sides of a range that is already that wide cannot all be met."""
+    The axial shift b moves the target along the insertion while an open-loop tip stays
+    where the insertion put it in the world, so the b samples (the range with them) may span
+    at most 2ε: samples further apart cannot all be met within ε. The nearer miss wins."""
     from drake_cath.study_grid import AXES
     from drake_cath.study_report import axis_rows, tolerance_range
 
@@ -135,8 +196,13 @@ def adaptive_samples(rows, tolerance_mm: float, axes=("a_mm", "alpha_deg"),
         wanted = [v for v in (lo, hi) if abs(v) > 1e-9]
         below = [x for x in line if x[axis] < lo]
         above = [x for x in line if x[axis] > hi]
-        for beyond in (below[-1:], above[:1]):
-            wanted += [x[axis] for x in beyond if near_miss(x)]
+        misses = sorted((x for x in below[-1:] + above[:1] if near_miss(x)),
+                        key=lambda x: x["tip_error_mm"])
+        for x in misses:
+            span = max(hi, x[axis]) - min(lo, x[axis])
+            if axis != "b_mm" or span <= 2 * tolerance_mm + 1e-9:
+                wanted.append(x[axis])
+                lo, hi = min(lo, x[axis]), max(hi, x[axis])
         for value in sorted(wanted):
             sample = [0.0, 0.0, 0.0]
             sample[i] = float(value)
@@ -171,7 +237,7 @@ def plan_robust(scenario_path, spec, out_path, *, solver=None, nominal_plan=None
     source = "grid spec robust.samples"
     if not chosen and nominal_rows is not None:
         chosen, source = adaptive_samples(nominal_rows, task.tolerance_m / MM), \
-            "ends of the nominal plan's a and α ranges and the near misses beyond them"
+            "ends of the nominal plan's ranges and the near misses beyond them"
     if not chosen:
         raise PlanningError("robust mode has no perturbations to plan against: give "
                             "robust.samples in the grid spec (or study a nominal plan first).")
@@ -184,7 +250,8 @@ def plan_robust(scenario_path, spec, out_path, *, solver=None, nominal_plan=None
             dropped.append(label + ": start outside lumen")
             continue
         samples.append(Sample(label, build_statics(scenario, moved, tools),
-                              Task.from_anatomy(moved, scenario)))
+                              Task.from_anatomy(moved, scenario),
+                              (anatomy.X_WAp @ moved.X_WAp.inverse()).GetAsMatrix4()))
     p = scenario.planner
     common = dict(max_explored=p.max_explored, time_budget_s=p.time_budget_s, seed=p.seed,
                   progress=progress)

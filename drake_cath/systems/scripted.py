@@ -46,8 +46,7 @@ def scripted_plan(anatomy, statics: TelescopingStatics,
     start = time.perf_counter()
     steps, previous = [], None
     for k, (segments, rotations_deg) in enumerate(configurations):
-        result = statics.solve(list(segments), [math.radians(t) for t in rotations_deg],
-                               warm_start=previous)
+        result = statics.move(previous, list(segments), [math.radians(t) for t in rotations_deg])
         if not result.success:
             raise PlanningError(f"scripted step {k} (segments {list(segments)}, rotations "
                                 f"{list(rotations_deg)} deg) has no equilibrium from step "

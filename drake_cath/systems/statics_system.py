@@ -93,8 +93,7 @@ class StaticsSystem(LeafSystem):
                     f"tool {j} ({self.statics.tools[j].name}) asked for {m} segments at "
                     f"t = {context.get_time():.3f} s; this StaticsSystem was built for "
                     f"1..{self.max_segments}: pass a larger max_segments, or fix the step.")
-        result = self.statics.solve(segments, rotations,
-                                    warm_start=previous if previous.success else None)
+        result = self.statics.move(previous, segments, rotations)
         if not result.success:
             raise PlanningError(
                 f"statics failed at t = {context.get_time():.3f} s for segments {segments}, "

@@ -5,19 +5,18 @@
 # Paper settings kept: l = 1.25 mm, the 0.035" angled Glidewire as tool 1, the robot's
 # 100 mm stroke (tools' travel_mm). The paper explored 100 configurations: run its mode with
 # `--mode paper --max-explored 100`; the budget below is the guided mode's.
+# Kept too: both tools start 12.5 mm inserted at the base of the descending aorta, 45 mm
+# below the LSA ostium (the target is ~90 mm along the lumen, within 12.5 + 100 mm).
 # Changed, and why:
-# - Start depth. This arch's introducer sits 80 mm below the LSA, not at the paper
-#   phantom's: the LCCA target is ~121 mm away along the lumen, beyond 12.5 + 100 mm of wire.
-#   The wire starts 30 mm in (still straight in the descending aorta, no contact).
 # - Catheter. Pushed alone, the stiff wire rides the descending aorta's axis into the LSA at
-#   every rotation (measured at 0, ±45, ±90, ±135, 180 deg); an angled 5 Fr catheter leading
-#   the wire by its 15 mm curve passes under the LSA. So tool 2 is the angled catheter, 15 mm
-#   ahead of the wire at V(0), and the planner moves both (the paper moved only the wire).
+#   every rotation (measured at 0, ±45, ±90, ±135, 180 deg); with an angled 5 Fr catheter over
+#   it the pair passes under the LSA. So tool 2 is the angled catheter and the planner moves
+#   both (the paper moved only the wire).
 name: lcca_type3
 anatomy: ../anatomy/arch_type3.yaml
 tools: [radifocus_glidewire_035, vertebral_catheter_5f]
 segment_length_mm: 1.25
-initial_insertion_mm: [30.0, 45.0]
+initial_insertion_mm: [12.5, 12.5]
 initial_rotation_deg: [0.0, 0.0]
 planner:
   mode: guided
