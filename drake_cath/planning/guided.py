@@ -35,8 +35,9 @@ same, guided by the in-lumen geodesic distance g, which the anatomy alone define
 The search is deterministic (the seed is recorded but unused) and complete over the lattice
 of primitives within the travel, given the budget. Its tree path zig-zags where the search
 backed up; once the goal is reached the path is shortcut (Planner.shortcut): a stretch is
-replaced by one primitive-sized move when the rest, re-solved quasi-statically from there,
-still reaches the goal, so the plan stays a sequence of small, checked moves.
+replaced by one primitive-sized move that lands on the same shape, and the shortened plan is
+re-solved from V(0) and kept only if it still reaches the goal, so the plan stays a sequence
+of small, checked moves.
 """
 
 import heapq

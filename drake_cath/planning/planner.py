@@ -24,6 +24,8 @@ from drake_cath.statics import StaticsResult, TelescopingStatics
 
 MM = 1e-3
 MAX_PENETRATION_M = 0.05 * MM
+# Two shapes of one configuration this close at every node are the same state (shortcut).
+SAME_SHAPE_M = 1e-6
 
 
 @dataclasses.dataclass
@@ -294,8 +296,8 @@ class Planner:
                     for x, y in zip(a.rotations_rad, b.rotations_rad))
 
     def replay_from(self, start: Node, keys) -> tuple[Optional[list[Node]], int]:
-        """The configurations `keys` solved in turn from `start`'s shape, as new nodes (not
-        in the tree), or None if any is rejected or the last misses the goal."""
+        """The configurations `keys` moved to in turn from `start`'s shape, as new nodes (not
+        in the tree), or None if any is rejected; and the number of moves solved."""
         out, previous = [], start
         for k, (segments, rotations) in enumerate(keys):
             result = self.statics.move(previous.result, list(segments), list(rotations))
@@ -306,26 +308,35 @@ class Planner:
             previous = Node(-1, -1, tuple(segments), tuple(rotations), result, distance,
                             penetration, previous.depth + 1)
             out.append(previous)
-        return (out if out and out[-1].distance_m < self.task.tolerance_m else None), len(keys)
+        return out, len(keys)
 
     def shortcut(self, path: list[Node]) -> tuple[list[Node], int]:
         """Greedily replaces a stretch of the path by one primitive-sized move (each tool's
-        insertion and rotation change by at most ΔM and Δθ), keeping a change only if the
-        rest of the plan, re-solved from there, still avoids every region and ends within ε."""
+        insertion and rotation change by at most ΔM and Δθ) that lands on the same shape as
+        the stretch's end (within SAME_SHAPE_M at every node): from the same state the rest
+        of the plan moves the same way. The shortened plan is then re-solved from V(0) once
+        and kept only if it still avoids every region and ends within ε; else the tree path
+        stands."""
         nodes, solves, i = list(path), 0, 0
-        # Bounded by the time budget and by the search's own number of solves.
         while i < len(nodes) - 2 and self.elapsed_s() < self.time_budget_s and \
                 solves < len(self.attempts):
             for j in range(len(nodes) - 1, i + 1, -1):
                 if not self.within_one_step(nodes[i], nodes[j]):
                     continue
-                tail, cost = self.replay_from(nodes[i], [n.key for n in nodes[j:]])
+                edge, cost = self.replay_from(nodes[i], [nodes[j].key])
                 solves += cost
-                if tail is not None:
-                    nodes = nodes[: i + 1] + tail
+                if edge is not None and np.max(np.abs(edge[0].result.p_W -
+                                                      nodes[j].result.p_W)) <= SAME_SHAPE_M:
+                    nodes = nodes[: i + 1] + nodes[j:]
                     break
             i += 1
-        return nodes, solves
+        if len(nodes) == len(path):
+            return path, solves
+        replayed, cost = self.replay_from(nodes[0], [n.key for n in nodes[1:]])
+        solves += cost
+        if replayed is None or replayed[-1].distance_m >= self.task.tolerance_m:
+            return path, solves
+        return [nodes[0]] + replayed, solves
 
     def plan(self) -> PlanningResult:
         self._start = time.perf_counter()

@@ -119,9 +119,9 @@ class RobustMixin:
             self._make_robust(node, results, worst)
             out.append(node)
             previous = node
-        return (out if out and out[-1].distance_m < self.task.tolerance_m else None), len(keys)
+        return out, len(keys)
 
-    def heuristic(self, node: Node) -> float:
+    def heuristic_worst(self, node: Node) -> float:
         """The guided mode's priority, worst over the nominal anatomy and the samples: the
         nominal geodesic field read at each sample's shape moved back into the nominal
         vessels (a rigid motion carries the field along)."""
