@@ -51,6 +51,7 @@ from drake_cath.planning.geodesic import GeodesicField
 from drake_cath.planning.planner import Node, Planner
 
 LAG_WEIGHT = 0.5
+NEAR_TURN_DIVISOR = 3
 
 
 class GuidedSearch(Planner):
@@ -100,11 +101,12 @@ class GuidedSearch(Planner):
         # tool still shifts the tip across the vessel there.
         steerable = [j for j in actuated if _has_prebend(self.statics.tools[j])
                      and (near or segments[j] == segments[lead])]
+        # Near the goal the tip must be placed to a fraction of ε, so turns are finer there.
+        turn = space.step_rotation_rad / (NEAR_TURN_DIVISOR if near else 1)
         for j in steerable:
             first = self.aim_sign(node, j)
             for sign in (first, -first):
-                moves.append((segments, _shifted(rotations, j, sign * space.step_rotation_rad),
-                              True))
+                moves.append((segments, _shifted(rotations, j, sign * turn), True))
         for j in actuated:
             moves.append((_shifted(segments, j, -space.step_segments), rotations, False))
         lo, hi = space.rotation_bounds_rad

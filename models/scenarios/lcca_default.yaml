@@ -20,7 +20,7 @@ initial_insertion_mm: [12.5, 12.5]
 initial_rotation_deg: [0.0, 0.0]
 planner:
   mode: guided
-  max_explored: 600
+  max_explored: 1500
   time_budget_s: 1800
   seed: 0
   # null: derived from ε and the tip shape (ΔM·l <= 2ε; Δθ sweeps the tip by ~ε).

@@ -25,7 +25,7 @@ initial_insertion_mm: [30.0, 45.0]
 initial_rotation_deg: [-110.0, -110.0]
 planner:
   mode: guided
-  max_explored: 600
+  max_explored: 1500
   time_budget_s: 1800
   seed: 0
   # null: derived from ε and the tip shape (ΔM·l <= 2ε; Δθ sweeps the tip by ~ε).
