@@ -77,7 +77,7 @@ def execute(source, points, *, workers: int = 1, backend: str = "local", address
         def on_row(point, row):
             rows[point.key()] = row
             failed = sum(not r["success"] for r in rows.values())
-            progress.update(bar, advance=1, info=f"points, {failed} failed")
+            progress.update(bar, advance=1, info=f"points, {failed} failed", refresh=True)
 
         if backend == "ray":
             study_exec.run_ray(source, points, on_row, address=address,
@@ -90,12 +90,15 @@ def execute(source, points, *, workers: int = 1, backend: str = "local", address
 
 
 def _progress(quiet: bool):
+    """A progress bar redrawn on each update, not by rich's refresh thread: the local pool
+    forks its workers, and a fork must not copy a lock another thread holds."""
     from rich.console import Console
     from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
                                TimeElapsedColumn, TimeRemainingColumn)
     return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                     TextColumn("{task.fields[info]}"), TimeElapsedColumn(),
-                    TimeRemainingColumn(), console=Console(stderr=True, quiet=quiet))
+                    TimeRemainingColumn(), console=Console(stderr=True, quiet=quiet),
+                    auto_refresh=False)
 
 
 def study_plan(scenario_path, plan_path, out: Path, spec: GridSpec, *, workers=1,
@@ -184,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
 
             def report(explored, total, best_m):
                 progress.update(bar, completed=explored, total=total,
-                                info=f"explored, best {best_m * 1e3:.2f} mm")
+                                info=f"explored, best {best_m * 1e3:.2f} mm", refresh=True)
 
             outcome = plan_robust(args.scenario, spec, robust_dir / "plan.json",
                                   solver=args.solver, nominal_plan=args.plan,

@@ -1,13 +1,17 @@
 """`drake-cath bench study`: the one-axis grid (a, b, α each ±15 in 2.5 steps: 37 points),
 run in this process (`--workers 1`) and on the local process pool, end to end.
 
-Both runs start cold (the serial run loads its world in-process, the pool's workers load
-theirs), so the ratio includes the pool's start-up. The plan is a fixed control sequence
-on the default LCCA scenario (both tools advanced together into the arch, in contact), or
-the plan in $DRAKE_CATH_STUDY_BENCH_PLAN (with $DRAKE_CATH_STUDY_BENCH_SCENARIO).
-Each figure is one run, with SNOPT (the reference solver, ~0.1-0.5 s a step) and with the
-fast path (a few ms a step, where the pool's start-up, ~3-4 s per worker to import Drake and
-load the anatomy, dominates a 37-point grid).
+Every run starts cold (the serial run loads its world in-process; the pool loads it in the
+parent and forks the workers from there, or with 'spawn' each worker loads its own), so the
+ratio includes the pool's start-up. The plans:
+- fast path: the guided LCCA plan of the default scenario, planned first (not timed), the
+  study's real workload; or the plan in $DRAKE_CATH_STUDY_BENCH_PLAN (with
+  $DRAKE_CATH_STUDY_BENCH_SCENARIO);
+- SNOPT (the reference solver, ~0.1-0.5 s a solve, too slow for the whole LCCA plan on 37
+  points): a fixed control sequence, both tools advanced 3 segments a step up the
+  descending aorta into the arch, in contact.
+With the fast path a spawned worker's start-up (~3-4 s to import Drake and load the
+anatomy) is a large share of the grid: `pool_spawn_s` shows what the fork saves.
 """
 
 import os
@@ -20,7 +24,7 @@ from drake_cath.study_grid import GridSpec, grid_points
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "models" / "scenarios" / "lcca_default.yaml"
-# Steps of the bench plan: V(0) of the scenario, then both tools 3 segments further each.
+# Steps of the SNOPT bench plan: V(0) of the scenario, then both tools 3 segments further.
 STEPS = 8
 
 
@@ -36,27 +40,40 @@ def bench_plan(folder: Path):
     return SCENARIO, path
 
 
+def lcca_plan(folder: Path):
+    from drake_cath.planning.run import plan_scenario
+    from drake_cath.scenario import load_scenario
+    outcome = plan_scenario(load_scenario(SCENARIO))
+    return SCENARIO, Path(outcome.plan.write(folder / "lcca_plan.json"))
+
+
 def run(args) -> dict:
     from drake_cath import study_exec
     workers = max(2, os.cpu_count() or 2)
+    spec = GridSpec()
+    spec.joint.pairs = []
+    points = grid_points(spec)
+    out = {}
     with tempfile.TemporaryDirectory() as tmp:
         if os.environ.get("DRAKE_CATH_STUDY_BENCH_PLAN"):
-            scenario = Path(os.environ.get("DRAKE_CATH_STUDY_BENCH_SCENARIO", SCENARIO))
-            plan = Path(os.environ["DRAKE_CATH_STUDY_BENCH_PLAN"])
+            fast = (Path(os.environ.get("DRAKE_CATH_STUDY_BENCH_SCENARIO", SCENARIO)),
+                    Path(os.environ["DRAKE_CATH_STUDY_BENCH_PLAN"]))
         else:
-            scenario, plan = bench_plan(Path(tmp))
-        spec = GridSpec()
-        spec.joint.pairs = []
-        points = grid_points(spec)
-        return {f"one_axis_grid_{solver}": _serial_vs_pool(
-            study_exec.WorldSource(str(scenario), str(plan), spec.frame, solver), points,
-            workers) for solver in ("snopt", "fast")}
+            fast = lcca_plan(Path(tmp))
+        for solver, (scenario, plan) in (("snopt", bench_plan(Path(tmp))), ("fast", fast)):
+            out[f"one_axis_grid_{solver}"] = _serial_vs_pool(
+                study_exec.WorldSource(str(scenario), str(plan), spec.frame, solver), points,
+                workers)
+    return out
 
 
 def _serial_vs_pool(source, points, workers: int) -> dict:
     from drake_cath import study_exec
+    runs = {"serial": None, "pool": None}
+    if source.solver == "fast":
+        runs["pool_spawn"] = "spawn"
     times, rows = {}, {}
-    for name in ("serial", "pool"):
+    for name in runs:
         study_exec._WORLD, study_exec._WORLD_KEY = None, None  # cold, like a fresh command
         collected = {}
         start = time.perf_counter()
@@ -64,17 +81,20 @@ def _serial_vs_pool(source, points, workers: int) -> dict:
             study_exec.run_serial(source, points, lambda p, r: collected.__setitem__(p, r))
         else:
             study_exec.run_pool(source, points, workers,
-                                lambda p, r: collected.__setitem__(p, r))
+                                lambda p, r: collected.__setitem__(p, r), context=runs[name])
         times[name] = time.perf_counter() - start
         rows[name] = collected
-    same = all(rows["serial"][p]["success"] == rows["pool"][p]["success"]
-               and rows["serial"][p]["tip_error_mm"] == rows["pool"][p]["tip_error_mm"]
-               for p in points)
+    same = all(rows["serial"][p]["success"] == rows[name][p]["success"]
+               and rows["serial"][p]["tip_error_mm"] == rows[name][p]["tip_error_mm"]
+               for p in points for name in runs)
     per_point = [r["seconds"] for r in rows["serial"].values()]
-    return {"points": len(points), "plan_steps": len(rows["serial"][points[0]]["tips_mm"]),
-            "workers": workers, "serial_s": round(times["serial"], 3),
-            "pool_s": round(times["pool"], 3),
-            "ratio": round(times["serial"] / times["pool"], 3),
-            "median_point_s": round(statistics.median(per_point), 3),
+    out = {"points": len(points), "plan_steps": len(rows["serial"][points[0]]["tips_mm"]),
+           "workers": workers, "start_method": study_exec.default_context(),
+           "serial_s": round(times["serial"], 3), "pool_s": round(times["pool"], 3),
+           "ratio": round(times["serial"] / times["pool"], 3)}
+    if "pool_spawn" in times:
+        out["pool_spawn_s"] = round(times["pool_spawn"], 3)
+        out["ratio_spawn"] = round(times["serial"] / times["pool_spawn"], 3)
+    return {**out, "median_point_s": round(statistics.median(per_point), 3),
             "identical_results": same, "load_average": round(os.getloadavg()[0], 2),
             "successes": sum(r["success"] for r in rows["serial"].values())}

@@ -9,8 +9,15 @@ A worker that dies (a segfault, an os._exit, the OOM killer) is reported as the 
 breaks a whole ProcessPoolExecutor, and every point still in flight fails with it; so at
 most `2 × workers` points are in flight, and after a break those points are re-run one at a
 time on a fresh pool: the one that breaks it alone is the crasher, the others get their
-normal result. Workers start with 'spawn' (a fresh interpreter: no forked Drake state, and
-the environment of the moment).
+normal result.
+
+Workers start by 'fork' where the platform has it (Linux): the parent loads the world once
+(it does anyway, to refuse bad input before the study starts) and every worker inherits it,
+imports, mesh, smooth field and compiled kernels included, so a worker is ready in
+milliseconds. With 'spawn' (macOS, Windows, or `context="spawn"`) each worker is a fresh
+interpreter that imports Drake and loads the world itself in the initializer, ~3-4 s, which
+is as long as the whole fast-solver grid takes on one core. Nothing in the loaded world runs
+a thread (no Meshcat, no LCM), so the fork copies no lock held by another thread.
 """
 
 import concurrent.futures as cf
@@ -87,8 +94,15 @@ def run_serial(source: WorldSource, points, on_row: Callable):
         on_row(point, evaluate(source, point))
 
 
+def default_context() -> str:
+    return "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+
+
 def run_pool(source: WorldSource, points, workers: int, on_row: Callable,
-             context: str = "spawn"):
+             context: Optional[str] = None):
+    context = context or default_context()
+    if context == "fork":
+        _world(source)  # loaded here once; the forked workers inherit it
     ctx = multiprocessing.get_context(context)
     pending = list(points)[::-1]
     suspects: list[GridPoint] = []

@@ -104,6 +104,11 @@ class RobustSettings:
     # Explored-configuration budget of the robust planner (each costs 1 + len(samples)
     # solves); null keeps the scenario's.
     max_explored: Optional[int] = None
+    # At most this many searches (each with the budget above): the first plans against the
+    # samples the nominal plan already meets and the first other sample, each next one adds
+    # the next sample, keeping the last plan that met all of its samples
+    # (drake_cath.planning.robust.plan_robust).
+    rounds: int = 3
 
 
 @dataclasses.dataclass
@@ -160,6 +165,8 @@ def check_grid_spec(spec: GridSpec, where: str = "grid") -> GridSpec:
                           f"give two directions spanning the coronal plane.")
     if f.center_mm is not None and len(f.center_mm) != 3:
         raise ConfigError(f"{where}: frame.center_mm must be [x, y, z] (mm, anatomy frame).")
+    if spec.robust.rounds < 1:
+        raise ConfigError(f"{where}: robust.rounds must be at least 1.")
     for sample in spec.robust.samples:
         if len(sample) != 3:
             raise ConfigError(f"{where}: robust.samples entries are [a_mm, b_mm, alpha_deg], "

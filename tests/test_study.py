@@ -1,11 +1,11 @@
 """The robustness study against values known in closed form.
 
-The test plan is a real planner run (guided mode) that advances the pre-bent guidewire
-straight up the default arch's descending aorta to a target on its way: the wire never
-touches the wall, so moving the vessels leaves its shape unchanged and only the target
-moves, to c + R(n, α)(t - c) + a ê_a + b ê_b. Every grid point's success and tip error is
-then known exactly, and so is each tolerance range. The lateral offset of the start from
-the aorta's wall (the aorta is a round tube of radius 12.33 mm there) gives which points
+The test plan (tests/conftest.py, `straight_up`) is a real planner run that advances the
+pre-bent guidewire straight up the default arch's descending aorta to a target on its way:
+on these grids the wire never touches the wall, so moving the vessels leaves its shape
+unchanged and only the target moves, to c + R(n, α)(t - c) + a ê_a + b ê_b. Every grid
+point's success and tip error is then known exactly, and so is each tolerance range. The
+lateral offset of the start from the aorta's wall (a round tube there) gives which points
 put the introducer outside the lumen.
 """
 
@@ -20,53 +20,23 @@ from drake_cath.cli import main
 from drake_cath.study_grid import AxisRange, GridPoint, GridSpec, grid_points
 
 REPO = Path(__file__).resolve().parents[1]
-ARCH = REPO / "models" / "anatomy" / "arch_type1.yaml"
-START_MM = np.array([26.812, 22.498, -37.087])  # arch_type1.yaml start.point
-AORTA_RADIUS_MM = 12.33  # arch_type1.yaml descending_aorta radius at the start
-TARGET_MM = np.array([24.0, 20.1, -16.2])
-TOLERANCE_MM = 2.0
-
-SCENARIO = f"""name: straight_up
-anatomy: {ARCH}
-tools: [radifocus_glidewire_035, glidecath_5f]
-initial_insertion_mm: [12.5, 12.5]
-target_mm: [{TARGET_MM[0]}, {TARGET_MM[1]}, {TARGET_MM[2]}]
-target_tolerance_mm: {TOLERANCE_MM}
-travel_mm: [20.0, 0.0]
-planner: {{mode: guided, max_explored: 30, step_segments: 1, step_rotation_deg: 30}}
-statics: {{solver: snopt}}
-"""
 
 
-@pytest.fixture(scope="module")
-def planned(tmp_path_factory):
-    from drake_cath.planning.run import plan_scenario
-    from drake_cath.scenario import load_scenario
-    folder = tmp_path_factory.mktemp("study")
-    scenario = folder / "straight_up.yaml"
-    scenario.write_text(SCENARIO)
-    outcome = plan_scenario(load_scenario(scenario))
-    assert outcome.result.reached
-    plan = folder / "plan.json"
-    outcome.plan.write(plan)
-    return scenario, plan, outcome.plan
-
-
-def moved_target_mm(a, b, alpha_deg):
+def moved_target_mm(case, a, b, alpha_deg):
     """Frame of the bundled arches: ê_a = +x (left), ê_b = +z (superior), n = ê_a × ê_b = -y;
     rotation about the start point (Rodrigues, written out independently of the module)."""
     n = np.array([0.0, -1.0, 0.0])
     t = math.radians(alpha_deg)
-    v = TARGET_MM - START_MM
+    v = case.target_mm - case.start_mm
     rotated = v * math.cos(t) + np.cross(n, v) * math.sin(t) + n * (n @ v) * (1 - math.cos(t))
-    return START_MM + rotated + np.array([a, 0.0, b])
+    return case.start_mm + rotated + np.array([a, 0.0, b])
 
 
-def expected(row, final_tip):
-    d_start = AORTA_RADIUS_MM - abs(row["a_mm"])
+def expected(case, row, final_tip):
+    d_start = case.aorta_radius_mm - abs(row["a_mm"])
     if d_start < 0.835:  # the 5 Fr catheter's radius (1.67 mm outer diameter)
         return None
-    return float(np.linalg.norm(final_tip - moved_target_mm(row["a_mm"], row["b_mm"],
+    return float(np.linalg.norm(final_tip - moved_target_mm(case, row["a_mm"], row["b_mm"],
                                                            row["alpha_deg"])))
 
 
@@ -94,10 +64,11 @@ def test_rotation_turns_the_left_side_up():
     assert np.allclose(frame.X_AAp(2.0, -3.0, 0.0).translation(), [0.002, 0.0, -0.003])
 
 
-def test_study_matches_closed_form_and_reproduces_the_plan(planned, tmp_path):
-    scenario, plan_path, plan = planned
+def test_study_matches_closed_form_and_reproduces_the_plan(straight_up, tmp_path):
+    case = straight_up
+    scenario, plan_path, plan = case.scenario, case.plan_path, case.plan
     out = tmp_path / "out"
-    code = run_study(scenario, plan_path, out, "--axis-range", "a_mm=-13:1:0.5",
+    code = run_study(scenario, plan_path, out, "--axis-range", "a_mm=-7:2:0.5",
                      "--axis-range", "b_mm=-5:2:0.5", "--axis-range", "alpha_deg=-4:4:2",
                      "--no-joint", "--workers", "2")
     assert code == 0
@@ -110,23 +81,23 @@ def test_study_matches_closed_form_and_reproduces_the_plan(planned, tmp_path):
     assert study["nominal_replay"]["reproduces_plan"]
     final_tip = plan_tips[-1]
     for row in rows:
-        error = expected(row, final_tip)
+        error = expected(case, row, final_tip)
         if error is None:
             assert row["failure"].startswith("start outside lumen"), row
             assert row["steps_run"] == 0
             continue
         assert row["tip_error_mm"] == pytest.approx(error, abs=1e-3), row
-        assert row["success"] == (error < TOLERANCE_MM), row
+        assert row["success"] == (error < case.tolerance_mm), row
         if not row["success"]:
             assert row["failure"].startswith("stalled"), row
     # The contiguous successes around 0 in closed form.
-    for axis, values in (("a_mm", np.arange(-13, 1.01, 0.5)), ("b_mm", np.arange(-5, 2.01, 0.5)),
+    for axis, values in (("a_mm", np.arange(-7, 2.01, 0.5)), ("b_mm", np.arange(-5, 2.01, 0.5)),
                          ("alpha_deg", np.arange(-4, 4.01, 2))):
         ok = {}
         for v in values:
             row = {"a_mm": 0.0, "b_mm": 0.0, "alpha_deg": 0.0, axis: float(v)}
-            e = expected(row, final_tip)
-            ok[round(float(v), 6)] = e is not None and e < TOLERANCE_MM
+            e = expected(case, row, final_tip)
+            ok[round(float(v), 6)] = e is not None and e < case.tolerance_mm
         keys = sorted(ok)
         i = j = keys.index(0.0)
         while i > 0 and ok[keys[i - 1]]:
@@ -139,8 +110,9 @@ def test_study_matches_closed_form_and_reproduces_the_plan(planned, tmp_path):
     assert (out / "study_axes.png").stat().st_size > 10_000
 
 
-def test_start_outside_lumen_points_are_reported_not_solved(planned, tmp_path):
-    scenario, plan_path, _ = planned
+def test_start_outside_lumen_points_are_reported_not_solved(straight_up, tmp_path):
+    case = straight_up
+    scenario, plan_path = case.scenario, case.plan_path
     out = tmp_path / "out"
     assert run_study(scenario, plan_path, out, "--axis-range", "a_mm=-12.5:12.5:12.5",
                      "--no-joint", "--workers", "1") == 0
@@ -149,12 +121,13 @@ def test_start_outside_lumen_points_are_reported_not_solved(planned, tmp_path):
         assert rows[a]["failure"].startswith("start outside lumen")
         # The wall is |a| - 12.33 mm past the fixed introducer.
         d = float(rows[a]["failure"].split(" is ")[1].split(" mm")[0])
-        assert d == pytest.approx(AORTA_RADIUS_MM - 12.5, abs=0.05)
+        assert d == pytest.approx(case.aorta_radius_mm - 12.5, abs=0.05)
     assert rows[0.0]["success"]
 
 
-def test_plan_from_another_anatomy_is_refused(planned, tmp_path, capsys):
-    scenario, plan_path, _ = planned
+def test_plan_from_another_anatomy_is_refused(straight_up, tmp_path, capsys):
+    case = straight_up
+    scenario, plan_path = case.scenario, case.plan_path
     other = json.loads(plan_path.read_text())
     type2 = REPO / "models" / "anatomy" / "arch_type2.yaml"
     other["anatomy"]["sha256"] = next(line.split(": ")[1] for line in
@@ -170,15 +143,17 @@ def test_plan_from_another_anatomy_is_refused(planned, tmp_path, capsys):
     assert not (tmp_path / "out" / "study.json").exists()
 
 
-def test_bad_grid_is_refused(planned, tmp_path, capsys):
-    scenario, plan_path, _ = planned
+def test_bad_grid_is_refused(straight_up, tmp_path, capsys):
+    case = straight_up
+    scenario, plan_path = case.scenario, case.plan_path
     assert run_study(scenario, plan_path, tmp_path / "out", "--axis-range", "c_mm=0:1:1") == 2
     assert "unknown axis 'c_mm'" in capsys.readouterr().err
 
 
-def test_worker_crash_is_reported_for_its_point(planned, tmp_path, monkeypatch):
+def test_worker_crash_is_reported_for_its_point(straight_up, tmp_path, monkeypatch):
     from drake_cath import study_exec
-    scenario, plan_path, plan = planned
+    case = straight_up
+    scenario, plan_path, plan = case.scenario, case.plan_path, case.plan
     monkeypatch.setenv(study_exec.CRASH_ENV, "0,-1,0")
     out = tmp_path / "out"
     assert run_study(scenario, plan_path, out, "--axis-range", "b_mm=-2:1:1", "--no-joint",
@@ -187,27 +162,61 @@ def test_worker_crash_is_reported_for_its_point(planned, tmp_path, monkeypatch):
     assert rows[-1.0]["failure"].startswith("worker crashed")
     final_tip = np.array(plan.steps[-1].tip_mm)
     for b in (-2.0, 0.0, 1.0):  # the other points ran normally, on a fresh pool if need be
-        e = expected(rows[b], final_tip)
+        e = expected(case, rows[b], final_tip)
         assert rows[b]["tip_error_mm"] == pytest.approx(e, abs=1e-3)
 
 
-def test_robust_plan_works_where_the_nominal_fails(planned, tmp_path):
-    """Robust mode against b = +1 mm: the nominal plan's tip stops 1.83 mm below the target
-    (the first step within ε), so it fails there; the robust plan must work at b = 0 and +1."""
+def test_robust_plan_works_where_the_nominal_fails(straight_up, tmp_path):
+    """Robust mode against b = +1 mm, then also a = -6 mm. The nominal plan stops at the
+    first step within ε, > 1 mm below the target, so it fails at b = +1; the first search
+    must give a plan that works at b = 0 and +1, also when replayed by the study. The
+    straight wire's tip cannot follow a 6 mm lateral shift of the target (it stays >= 6 mm
+    off), so the second search fails, that sample is dropped and the first plan stands."""
     from drake_cath import study_exec
     from drake_cath.planning.robust import plan_robust
     from drake_cath.study_replay import replay_point
-    scenario, plan_path, _ = planned
+    case = straight_up
+    scenario, plan_path = case.scenario, case.plan_path
+    nominal_miss = np.linalg.norm(np.array(case.plan.steps[-1].tip_mm) -
+                                  moved_target_mm(case, 0.0, 1.0, 0.0))
+    assert nominal_miss > case.tolerance_mm
     spec = GridSpec()
-    spec.robust.samples = [[0.0, 1.0, 0.0]]
+    spec.robust.samples = [[0.0, 1.0, 0.0], [-6.0, 0.0, 0.0]]
     outcome = plan_robust(scenario, spec, tmp_path / "robust.json")
     assert outcome.reached and outcome.summary["samples"] == ["(a=0 mm, b=1 mm, α=0°)"]
+    rounds = outcome.summary["rounds"]
+    assert [r["reached"] for r in rounds] == [True, False]
+    assert rounds[1]["worst_tip_error_mm"] > 6.0 - case.tolerance_mm
+    assert outcome.summary["dropped_samples"][0].startswith("(a=-6 mm, b=0 mm, α=0°): unmet")
     shifted = GridPoint(0.0, 1.0, 0.0, "b_mm")
     for path, works in ((plan_path, False), (outcome.plan_path, True)):
         world = study_exec._world(study_exec.WorldSource(str(scenario), str(path),
                                                          spec.frame))
         assert replay_point(world, shifted)["success"] is works
         assert replay_point(world, GridPoint(0.0, 0.0, 0.0, "nominal"))["success"]
+
+
+def test_adaptive_samples_keep_the_ends_and_try_the_near_misses():
+    """Synthetic one-axis rows (ε = 2 mm): a holds on [-2.5, 0] and just misses at +2.5 (a
+    stall 2.3 mm off) and, beyond, at -5 only by entering a branch; b holds at 0 alone and
+    stalls 2.5 mm off at both ±2.5, where keeping both would span 5 mm > 2ε, so only one
+    (the nearer miss, -2.5) is taken; α misses at ±2.5 by 9 mm (not a near miss)."""
+    from drake_cath.planning.robust import adaptive_samples
+
+    def row(axis, value, success, failure="", error=None):
+        r = {"a_mm": 0.0, "b_mm": 0.0, "alpha_deg": 0.0, "success": success,
+             "failure": failure, "tip_error_mm": error}
+        r[axis] = value
+        return r
+
+    stall = "stalled: ..."
+    rows = [row("a_mm", 0.0, True, error=1.0),
+            row("a_mm", -2.5, True, error=1.9), row("a_mm", -5.0, False, "entered BCA", 3.0),
+            row("a_mm", 2.5, False, stall, 2.3), row("b_mm", -2.5, False, stall, 2.4),
+            row("b_mm", 2.5, False, stall, 2.5), row("alpha_deg", -2.5, False, stall, 9.0),
+            row("alpha_deg", 2.5, False, stall, 9.0)]
+    assert adaptive_samples(rows, 2.0) == [[-2.5, 0.0, 0.0], [2.5, 0.0, 0.0],
+                                           [0.0, -2.5, 0.0]]
 
 
 SHARED = REPO.parent / "shared" / "anatomy" / "stEVE_dualdevicenav"
@@ -234,11 +243,12 @@ def test_steve_needs_its_own_frame(tmp_path, capsys):
     assert study["nominal_replay"]["reproduces_plan"]
 
 
-def test_robust_cli_widens_the_axial_range(planned, tmp_path):
+def test_robust_cli_widens_the_axial_range(straight_up, tmp_path):
     """`study --robust` with the sample b = +1 mm: the nominal tip stops 1.83 mm short of the
     target, so on b ∈ {-1, 0, 1} the nominal range is [-1, 0] (|-1.83 - b| < 2); the robust
     plan must also reach at b = +1, so its range is [-1, +1]: wider, and narrower nowhere."""
-    scenario, plan_path, _ = planned
+    case = straight_up
+    scenario, plan_path = case.scenario, case.plan_path
     grid = tmp_path / "grid.yaml"
     grid.write_text("robust:\n  samples: [[0.0, 1.0, 0.0]]\n")
     out = tmp_path / "out"

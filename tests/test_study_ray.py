@@ -9,19 +9,12 @@ ray = pytest.importorskip("ray")
 from drake_cath import study_exec  # noqa: E402
 from drake_cath.study import execute  # noqa: E402
 from drake_cath.study_grid import AxisRange, GridSpec, grid_points  # noqa: E402
-from test_study import SCENARIO  # noqa: E402
 
 
 @pytest.fixture(scope="module")
-def source(tmp_path_factory):
-    from drake_cath.planning.run import plan_scenario
-    from drake_cath.scenario import load_scenario
-    folder = tmp_path_factory.mktemp("ray")
-    scenario = folder / "straight_up.yaml"
-    scenario.write_text(SCENARIO)
-    outcome = plan_scenario(load_scenario(scenario))
-    plan = outcome.plan.write(folder / "plan.json")
-    return study_exec.WorldSource(str(scenario), str(plan), GridSpec().frame)
+def source(straight_up):
+    return study_exec.WorldSource(str(straight_up.scenario), str(straight_up.plan_path),
+                                  GridSpec().frame)
 
 
 def small_grid():

@@ -20,6 +20,10 @@ nominal replay reproduces them) and, under `robust`, the samples and the worst t
 Samples: the grid spec's `robust.samples` ([a_mm, b_mm, alpha_deg] each), or, when that list
 is empty and a nominal study exists, `adaptive_samples`: the ends of the nominal plan's
 tolerance ranges (to keep them) and the near misses just beyond them (to widen them).
+Demanding every sample at once can leave the search no route at all, so `plan_robust` grows
+the set: the samples the nominal plan already meets plus the first other one (the nearest
+miss first), then one more per search; a sample a search cannot meet within its budget is
+dropped, and the plan is the last search's that met all of its samples.
 """
 
 import dataclasses
@@ -42,6 +46,8 @@ class Sample:
     # Maps a point of this sample's world to where it sits relative to the nominal vessels.
     X_nominal_from_moved: np.ndarray = dataclasses.field(
         default_factory=lambda: np.eye(4))
+    keeps: bool = False  # where the nominal plan already works (the end of its range)
+    point: tuple = (0.0, 0.0, 0.0)  # (a_mm, b_mm, alpha_deg)
 
     def moved_field(self, field) -> "MovedField":
         return MovedField(field, self.X_nominal_from_moved)
@@ -121,7 +127,7 @@ class RobustMixin:
             previous = node
         return out, len(keys)
 
-    def heuristic_worst(self, node: Node) -> float:
+    def heuristic(self, node: Node) -> float:
         """The guided mode's priority, worst over the nominal anatomy and the samples: the
         nominal geodesic field read at each sample's shape moved back into the nominal
         vessels (a rigid motion carries the field along)."""
@@ -238,6 +244,10 @@ def plan_robust(scenario_path, spec, out_path, *, solver=None, nominal_plan=None
     if not chosen and nominal_rows is not None:
         chosen, source = adaptive_samples(nominal_rows, task.tolerance_m / MM), \
             "ends of the nominal plan's ranges and the near misses beyond them"
+    nominal_successes = {(r["a_mm"], r["b_mm"], r["alpha_deg"]) for r in nominal_rows or []
+                         if r["success"]}
+    nominal_errors = {(r["a_mm"], r["b_mm"], r["alpha_deg"]): r["tip_error_mm"]
+                      for r in nominal_rows or [] if r["tip_error_mm"] is not None}
     if not chosen:
         raise PlanningError("robust mode has no perturbations to plan against: give "
                             "robust.samples in the grid spec (or study a nominal plan first).")
@@ -251,29 +261,58 @@ def plan_robust(scenario_path, spec, out_path, *, solver=None, nominal_plan=None
             continue
         samples.append(Sample(label, build_statics(scenario, moved, tools),
                               Task.from_anatomy(moved, scenario),
-                              (anatomy.X_WAp @ moved.X_WAp.inverse()).GetAsMatrix4()))
+                              (anatomy.X_WAp @ moved.X_WAp.inverse()).GetAsMatrix4(),
+                              keeps=(a, b, alpha) in nominal_successes, point=(a, b, alpha)))
     p = scenario.planner
     common = dict(max_explored=p.max_explored, time_budget_s=p.time_budget_s, seed=p.seed,
                   progress=progress)
-    if p.mode == "paper":
-        planner = type("RobustPaperRRT", (RobustMixin, PaperRRT), {})(
-            statics, task, space, **common)
-    else:
-        planner = type("RobustGuidedSearch", (RobustMixin, GuidedSearch), {})(
-            statics, task, space, geodesic=build_geodesic(task, anatomy, statics, space),
-            **common)
-    planner.init_samples(samples)
-    result = planner.plan()
+    geodesic = build_geodesic(task, anatomy, statics, space) if p.mode != "paper" else None
+
+    def search(subset):
+        if p.mode == "paper":
+            planner = type("RobustPaperRRT", (RobustMixin, PaperRRT), {})(
+                statics, task, space, **common)
+        else:
+            planner = type("RobustGuidedSearch", (RobustMixin, GuidedSearch), {})(
+                statics, task, space, geodesic=geodesic, **common)
+        planner.init_samples(subset)
+        return planner, planner.plan()
+
+    # Grow the set: the samples the nominal plan already meets (the ends of its ranges), then
+    # one sample more per search, in order; a sample a search cannot meet is dropped.
+    kept = [s for s in samples if s.keeps]
+    pending = [s for s in samples if not s.keeps]
+    if not spec.robust.samples:  # adaptive: the nearest miss first
+        pending.sort(key=lambda s: nominal_errors.get(s.point, math.inf))
+    rounds, best = [], None
+    while len(rounds) < spec.robust.rounds:
+        subset = kept + pending[:1]
+        planner, result = search(subset)
+        rounds.append({"samples": [s.label for s in subset], "reached": result.reached,
+                       "explored": result.explored, "planning_s": round(result.planning_s, 3),
+                       "worst_tip_error_mm": round(result.best.distance_m / MM, 6)})
+        if result.reached:
+            best, kept = (planner, result, subset), subset
+        elif pending:
+            dropped.append(f"{pending[0].label}: unmet after {result.explored} explored "
+                           f"(best worst-case tip error {result.best.distance_m / MM:.2f} mm)")
+        if best is None:
+            best = (planner, result, subset)
+        pending = pending[1:]
+        if not pending:
+            break
+    planner, result, samples = best
     plan = planning_run.make_plan(scenario, anatomy, tools, statics, task, space, result)
     end = result.path()[-1]
     nominal_error = getattr(end, "nominal_distance_m", end.distance_m)
     summary = {"mode": f"robust {p.mode}", "samples": [s.label for s in samples],
                "samples_from": source, "dropped_samples": dropped,
                "reached": result.reached, "explored": result.explored,
-               "planning_s": round(result.planning_s, 3), "stop_reason": result.stop_reason,
+               "planning_s": round(sum(r["planning_s"] for r in rounds), 3),
+               "stop_reason": result.stop_reason,
                "worst_tip_error_mm": round(end.distance_m / MM, 6),
                "nominal_tip_error_mm": round(nominal_error / MM, 6),
-               "rejections_by_sample": planner.robust_rejections,
+               "rejections_by_sample": planner.robust_rejections, "rounds": rounds,
                "nominal_plan": str(nominal_plan) if nominal_plan else None}
     plan.result["tip_error_mm"] = round(nominal_error / MM, 6)
     plan.result["reached"] = bool(nominal_error < task.tolerance_m)
