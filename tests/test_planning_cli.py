@@ -77,6 +77,21 @@ def test_plan_reaches_writes_plan_and_replays_from_v0(tmp_path, straight_target_
     assert np.max(np.linalg.norm(tips - np.array([s.tip_mm for s in plan.steps]), axis=1)) <= 0.1
 
 
+def test_a_fast_plan_replays_with_snopt_to_the_same_tips(tmp_path, straight_target_mm, capsys):
+    path = _scenario(tmp_path, target_mm=straight_target_mm,
+                     planner={"mode": "guided", "max_explored": 15}, statics={"solver": "fast"})
+    out = tmp_path / "out"
+    assert main(["plan", "--scenario", str(path), "--out", str(out), "--no-viz",
+                 "--check-with", "snopt"]) == 0
+    assert "snopt replay" in capsys.readouterr().out
+    plan = read_plan(out / "plan.json")
+    assert plan.provenance["solver"] == "fast"
+    check = plan.extra["check"]
+    assert check["solver"] == "snopt" and check["steps_solved"] == len(plan.steps)
+    assert check["max_tip_deviation_mm"] <= 1e-3 and check["reached"] is True
+    assert check["tip_error_mm"] == pytest.approx(plan.result["tip_error_mm"], abs=1e-3)
+
+
 def test_paper_mode_same_seed_same_plan(tmp_path, straight_target_mm):
     plans = []
     for run in range(2):

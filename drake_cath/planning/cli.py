@@ -13,6 +13,8 @@ import numpy as np
 from drake_cath.planning import run as planning_run
 from drake_cath.scenario import PLANNER_MODES, SOLVERS, load_scenario
 
+REFERENCE_SOLVERS = ("snopt", "ipopt")
+
 MM = 1e-3
 EXIT_NOT_REACHED = 1
 
@@ -28,6 +30,9 @@ def register(subparsers):
     p.add_argument("--max-explored", type=int, help="budget of explored configurations")
     p.add_argument("--time-budget", type=float, metavar="S", help="planning time budget (s)")
     p.add_argument("--no-viz", action="store_true", help="write plan.json and tree.json only")
+    p.add_argument("--check-with", choices=REFERENCE_SOLVERS,
+                   help="replay the plan with this reference solver and record how far its "
+                        "tips land from the plan's (plan.json: check)")
     p.add_argument("--verbose", action="store_true",
                    help="print every explored configuration (to stderr)")
     p.set_defaults(func=run)
@@ -71,10 +76,16 @@ def run(args: argparse.Namespace) -> int:
 
         outcome = planning_run.plan_scenario(scenario, anatomy, progress=report,
                                              on_ready=planners.append)
+    notes = []
+    if args.check_with:
+        check = planning_run.cross_check(outcome, args.check_with)
+        outcome.plan.extra["check"] = check
+        notes.append(f"{check['solver']} replay: {check['steps_solved']}/{check['steps']} steps, "
+                     f"tips within {check['max_tip_deviation_mm']:.2g} mm of the plan's, "
+                     f"tip error {check['tip_error_mm']:.2f} mm")
     out.mkdir(parents=True, exist_ok=True)
     written = [outcome.plan.write(out / "plan.json"),
                planning_run.write_tree(outcome.result, outcome.plan, out / "tree.json")]
-    notes = []
     if not args.no_viz:
         written += _write_views(outcome, out, notes)
     _summary(outcome, written, notes)

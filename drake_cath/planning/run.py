@@ -17,7 +17,8 @@ import numpy as np
 
 import drake_cath
 from drake_cath.planning.plan_file import Plan, PlanStep
-from drake_cath.planning.planner import (MAX_PENETRATION_M, PlanningResult, SearchSpace, Task)
+from drake_cath.planning.planner import (MAX_PENETRATION_M, PlanningResult, SearchSpace, Task,
+                                         replay_steps)
 from drake_cath.scenario import Scenario, build_statics
 
 MM = 1e-3
@@ -186,3 +187,23 @@ def plan_controls(plan: Plan):
 
 def explored_tips_mm(result: PlanningResult) -> np.ndarray:
     return result.explored_tips_W() / MM
+
+
+def cross_check(outcome: PlanOutcome, solver: str) -> dict:
+    """The plan's steps replayed from V(0) with another statics solver (the reference SNOPT
+    or IPOPT behind the fast path): how far its tips land from the plan's, and whether
+    every step solved and still ends within the tolerance."""
+    scenario = with_overrides(outcome.scenario, solver=solver)
+    statics = build_statics(scenario, outcome.anatomy, scenario.tool_specs())
+    segments, rotations = plan_controls(outcome.plan)
+    results = replay_steps(statics, segments, rotations)
+    solved = [r for r in results if r.success]
+    planned = np.array([s.tip_mm for s in outcome.plan.steps[: len(solved)]]) * MM
+    replayed = np.array([r.p_tip_W for r in solved])
+    deviation = float(np.max(np.linalg.norm(replayed - planned, axis=1))) if solved else math.nan
+    end = float(np.linalg.norm(solved[-1].p_tip_W - outcome.task.p_W_target)) if solved \
+        else math.nan
+    return {"solver": solver, "steps_solved": len(solved), "steps": len(segments),
+            "max_tip_deviation_mm": round(deviation / MM, 6),
+            "tip_error_mm": round(end / MM, 6),
+            "reached": len(solved) == len(segments) and end < outcome.task.tolerance_m}
