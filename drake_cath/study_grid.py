@@ -101,9 +101,10 @@ class RobustSettings:
     # plan's tolerance ranges and the first failing grid points beyond them
     # (drake_cath.planning.robust.adaptive_samples).
     samples: list[list[float]] = dataclasses.field(default_factory=list)
-    # Explored-configuration budget of the robust planner (each costs 1 + len(samples)
-    # solves); null keeps the scenario's.
-    max_explored: Optional[int] = None
+    # Explored-configuration budget of each robust search (each costs 1 + len(samples)
+    # moves, so the scenario's nominal budget would be several times its CPU); null keeps
+    # the scenario's.
+    max_explored: Optional[int] = 800
     # At most this many searches (each with the budget above): the first plans against the
     # samples the nominal plan already meets and the first other sample, each next one adds
     # the next sample, keeping the last plan that met all of its samples

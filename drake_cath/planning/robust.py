@@ -59,9 +59,29 @@ class RobustMixin:
 
     samples: list[Sample]
 
-    def init_samples(self, samples: list[Sample]):
+    def init_samples(self, samples: list[Sample], seed_path=None):
+        """`seed_path`: (segments, rotations_rad) per step of the nominal plan, explored
+        first (see `root`)."""
         self.samples = samples
         self.robust_rejections: dict[str, int] = {}
+        self.seed_path = seed_path or ([], [])
+
+    def root(self) -> Node:
+        """V(0), then the nominal plan's steps as a chain of tree nodes while every sample
+        accepts them: the search starts where the nominal plan ended (near misses need only
+        its last moves changed) and can still back up along it to branch off earlier."""
+        root = node = super().root()
+        for segments, rotations in list(zip(*self.seed_path))[1:]:
+            key = self.space.clamp(segments, rotations)
+            if key in self.index_of:
+                break
+            child = self.dir_kin(node, *key)
+            if child is None or self.goal is not None:
+                break
+            if hasattr(self, "_push"):  # the guided mode's queue
+                self._push(child, self.heuristic(child))
+            node = child
+        return root
 
     def solve_samples(self, parent: Optional[Node], segments, rotations):
         """(results per sample, worst tip distance, "" or why a sample rejects the move)."""
@@ -268,6 +288,12 @@ def plan_robust(scenario_path, spec, out_path, *, solver=None, nominal_plan=None
                   progress=progress)
     geodesic = build_geodesic(task, anatomy, statics, space) if p.mode != "paper" else None
 
+    seed_path = None
+    if nominal_plan is not None:
+        from drake_cath.planning.plan_file import read_plan
+        from drake_cath.study_replay import plan_controls_rad
+        seed_path = plan_controls_rad(read_plan(nominal_plan))
+
     def search(subset):
         if p.mode == "paper":
             planner = type("RobustPaperRRT", (RobustMixin, PaperRRT), {})(
@@ -275,7 +301,7 @@ def plan_robust(scenario_path, spec, out_path, *, solver=None, nominal_plan=None
         else:
             planner = type("RobustGuidedSearch", (RobustMixin, GuidedSearch), {})(
                 statics, task, space, geodesic=geodesic, **common)
-        planner.init_samples(subset)
+        planner.init_samples(subset, seed_path)
         return planner, planner.plan()
 
     # Grow the set: the samples the nominal plan already meets (the ends of its ranges), then

@@ -19,6 +19,8 @@ frame:
   axial: [0.0, 0.0, 1.0]     # +b: superior
   center: start              # rotate about the introducer point (descending aorta)
 robust:
-  # Empty: plan against the first failing grid point beyond each end of the nominal plan's
-  # tolerance range. Or list [a_mm, b_mm, alpha_deg] perturbations.
+  # Empty: the ends of the nominal plan's tolerance ranges (kept) and the near misses just
+  # beyond them (added one per search, nearest first). Or list [a_mm, b_mm, alpha_deg].
   samples: []
+  max_explored: 800  # per search; each explored configuration costs 1 + len(samples) moves
+  rounds: 3          # searches at most
