@@ -24,8 +24,10 @@ from drake_cath.study_grid import GridSpec, grid_points
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "models" / "scenarios" / "lcca_default.yaml"
-# Steps of the SNOPT bench plan: V(0) of the scenario, then both tools 3 segments further.
-STEPS = 8
+# Steps of the SNOPT bench plan: V(0) of the scenario, then both tools 3 segments further
+# each step (the guided LCCA plan's first 14 steps, and 2 more). Replayed with SNOPT the
+# nominal point enters the LSA at step 12 (the plan passes it closely), so points run <= 13.
+STEPS = 16
 
 
 def bench_plan(folder: Path):

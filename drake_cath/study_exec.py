@@ -8,7 +8,7 @@ A worker that dies (a segfault, an os._exit, the OOM killer) is reported as the 
 "worker crashed: ..." of the grid point it was running, and the study goes on. A dead worker
 breaks a whole ProcessPoolExecutor, and every point still in flight fails with it; so at
 most `2 × workers` points are in flight, and after a break those points are re-run one at a
-time on a fresh pool: the one that breaks it alone is the crasher, the others get their
+time on a fresh (spawned) pool: the one that breaks it alone is the crasher, the others get their
 normal result.
 
 Workers start by 'fork' where the platform has it (Linux): the parent loads the world once
@@ -130,6 +130,9 @@ def run_pool(source: WorldSource, points, workers: int, on_row: Callable,
                         on_row(in_flight.pop(future), row)
             except BrokenProcessPool:
                 suspects = list(in_flight.values())[::-1]
+                # A broken pool can leave its queue's feeder thread behind, and a fork must
+                # not copy a lock another thread holds: the pools from here on spawn.
+                ctx = multiprocessing.get_context("spawn")
 
 
 def run_ray(source: WorldSource, points, on_row: Callable, address: Optional[str] = None,
