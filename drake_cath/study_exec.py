@@ -15,8 +15,8 @@ Workers start by 'fork' where the platform has it (Linux): the parent loads the 
 (it does anyway, to refuse bad input before the study starts) and every worker inherits it,
 imports, mesh, smooth field and compiled kernels included, so a worker is ready in
 milliseconds. With 'spawn' (macOS, Windows, or `context="spawn"`) each worker is a fresh
-interpreter that imports Drake and loads the world itself in the initializer, ~3-4 s, which
-is as long as the whole fast-solver grid takes on one core. Nothing in the loaded world runs
+interpreter that imports Drake and loads the world itself in the initializer, ~3-4 s, a
+large share of a fast-solver grid (measured: `drake-cath bench study`). Nothing in the loaded world runs
 a thread (no Meshcat, no LCM), so the fork copies no lock held by another thread.
 """
 
