@@ -196,6 +196,25 @@ def test_robust_plan_works_where_the_nominal_fails(straight_up, tmp_path):
         assert replay_point(world, GridPoint(0.0, 0.0, 0.0, "nominal"))["success"]
 
 
+def test_moved_field_reads_the_nominal_field_at_the_same_place_in_the_vessels():
+    """A vessel point p_A sits at X_WA p_A nominally and at X_WA X_AAp p_A after the motion:
+    the moved field there must equal the nominal field at X_WA p_A (here f = its position)."""
+    import types
+    from pydrake.math import RigidTransform, RollPitchYaw
+    from drake_cath.planning.robust import MovedField, nominal_from_moved
+    from drake_cath.study_grid import CoronalFrame, PerturbationFrame
+    X_WA = RigidTransform(RollPitchYaw(0.3, -0.2, 1.1), [0.01, -0.02, 0.03])
+    X_AAp = CoronalFrame.from_spec(PerturbationFrame(), {"start": np.array([0.02, 0.0, 0.01])}
+                                   ).X_AAp(3.0, -2.0, 10.0)
+    nominal = types.SimpleNamespace(X_WAp=X_WA)
+    moved = types.SimpleNamespace(X_WAp=X_WA @ X_AAp)
+    identity = type("Identity", (), {"spacing_m": 1e-3, "__call__": lambda self, p: p})()
+    moved_field = MovedField(identity, nominal_from_moved(nominal, moved))
+    p_A = np.array([[0.005, 0.012, -0.004], [0.0, 0.03, 0.02]])
+    p_W_moved = (X_WA @ X_AAp).multiply(p_A.T).T
+    assert np.allclose(moved_field(p_W_moved), X_WA.multiply(p_A.T).T, atol=1e-15)
+
+
 def test_adaptive_samples_keep_the_ends_and_try_the_near_misses():
     """Synthetic one-axis rows (ε = 2 mm): a holds on [-2.5, 0] and just misses at +2.5 (a
     stall 2.3 mm off) and, beyond, at -5 only by entering a branch; b holds at 0 alone and

@@ -183,6 +183,12 @@ class MovedField:
         return self.field(np.atleast_2d(p_W) @ self.R.T + self.p)
 
 
+def nominal_from_moved(nominal, moved) -> np.ndarray:
+    """4×4 X_WW' taking a point of the moved anatomy's world to the point of the nominal
+    anatomy's world at the same place in the vessels: X_WAp · X_WAp'⁻¹."""
+    return (nominal.X_WAp @ moved.X_WAp.inverse()).GetAsMatrix4()
+
+
 def _penetration_m(sample: Sample, result) -> float:
     if sample.task.exact_signed_distance is None:
         return max(0.0, result.max_violation_m)
@@ -281,7 +287,7 @@ def plan_robust(scenario_path, spec, out_path, *, solver=None, nominal_plan=None
             continue
         samples.append(Sample(label, build_statics(scenario, moved, tools),
                               Task.from_anatomy(moved, scenario),
-                              (anatomy.X_WAp @ moved.X_WAp.inverse()).GetAsMatrix4(),
+                              nominal_from_moved(anatomy, moved),
                               keeps=(a, b, alpha) in nominal_successes, point=(a, b, alpha)))
     p = scenario.planner
     common = dict(max_explored=p.max_explored, time_budget_s=p.time_budget_s, seed=p.seed,
