@@ -90,7 +90,9 @@ def test_replay_renders_in_headless_chromium(replay, tmp_path):
                # Offline: no name resolves and no proxy answers.
                "--host-resolver-rules=MAP * ~NOTFOUND", "--proxy-server=127.0.0.1:9",
                f"--screenshot={screenshot}", "--window-size=1024,768",
-               "--virtual-time-budget=1500", path.resolve().as_uri()]
+               # A wall-clock wait: with --virtual-time-budget this Chromium (156) sometimes
+               # never finished the budget (26 s to > 150 s for the same page).
+               "--timeout=20000", path.resolve().as_uri()]
     subprocess.run(command, check=True, capture_output=True, timeout=150)
     from PIL import Image
     rgb = np.asarray(Image.open(screenshot).convert("RGB")).astype(int)
