@@ -50,7 +50,7 @@ class FastOptions:
     # small (same active set and exact Hessian over the last two steps).
     predicted_step_tolerance_rad: float = 1e-12
     quadratic_step_limit_rad: float = 1e-6  # ... for a step no longer than this
-    converged_violation: float = 1e-7  # Σ wall violation, in segment lengths (~1e-10 m)
+    converged_violation: float = 1e-9  # Σ wall violation, in segment lengths (~1e-12 m)
     max_step_rad: float = 0.5  # per component; longer QP steps are shortened
     qp_iterations: int = 400
     fallback_major_iterations: int = 300
