@@ -295,18 +295,25 @@ class Planner:
             and all(abs(x - y) <= space.step_rotation_rad + 1e-9
                     for x, y in zip(a.rotations_rad, b.rotations_rad))
 
+    def moved_node(self, previous: Node, segments, rotations) -> Optional[Node]:
+        """The configuration moved to from `previous`'s shape, as a new node (not in the
+        tree), or None if it is rejected."""
+        result = self.statics.move(previous.result, list(segments), list(rotations))
+        reason, penetration = self.check(result, segments)
+        if reason:
+            return None
+        distance = float(np.linalg.norm(result.p_tip_W - self.task.p_W_target))
+        return Node(-1, -1, tuple(segments), tuple(rotations), result, distance, penetration,
+                    previous.depth + 1)
+
     def replay_from(self, start: Node, keys) -> tuple[Optional[list[Node]], int]:
         """The configurations `keys` moved to in turn from `start`'s shape, as new nodes (not
         in the tree), or None if any is rejected; and the number of moves solved."""
         out, previous = [], start
         for k, (segments, rotations) in enumerate(keys):
-            result = self.statics.move(previous.result, list(segments), list(rotations))
-            reason, penetration = self.check(result, segments)
-            if reason:
+            previous = self.moved_node(previous, segments, rotations)
+            if previous is None:
                 return None, k + 1
-            distance = float(np.linalg.norm(result.p_tip_W - self.task.p_W_target))
-            previous = Node(-1, -1, tuple(segments), tuple(rotations), result, distance,
-                            penetration, previous.depth + 1)
             out.append(previous)
         return out, len(keys)
 
@@ -353,7 +360,8 @@ class Planner:
 def replay_steps(statics: TelescopingStatics, segments: Sequence[Sequence[int]],
                  rotations_rad: Sequence[Sequence[float]]) -> list[StaticsResult]:
     """Solves a sequence of configurations as the real wire sees them: V(0) cold, then each
-    step warm-started from the previous step's shape (the same rule as DIR_KIN)."""
+    step moved to quasi-statically from the previous step's shape (statics.move, the same
+    rule as DIR_KIN)."""
     results, previous = [], None
     for m, theta in zip(segments, rotations_rad):
         result = statics.move(previous, list(m), list(theta))

@@ -13,7 +13,7 @@ into the nominal vessels. Near misses then steer the search, and the goal test a
 
 This wraps the planner's own modes (drake_cath.planning.rrt.PaperRRT,
 drake_cath.planning.guided.GuidedSearch) without changing them: the mixin overrides
-`dir_kin`, the guided priority and the shortcut's re-solve (`replay_from`), so a shortened
+`dir_kin`, the guided priority and the shortcut's re-solve (`moved_node`), so a shortened
 plan is checked in every sample too. The written plan carries the nominal tips (so its
 nominal replay reproduces them) and, under `robust`, the samples and the worst tip error.
 
@@ -128,24 +128,17 @@ class RobustMixin:
         node.nominal_distance_m = node.distance_m
         node.distance_m = max(node.distance_m, worst)
 
-    def replay_from(self, start: Node, keys):
-        """The shortcut's re-solve (Planner.replay_from) in the nominal anatomy and every
+    def moved_node(self, previous: Node, segments, rotations) -> Optional[Node]:
+        """The shortcut's re-solve (Planner.moved_node) in the nominal anatomy and every
         sample: a shortened plan must stay robust."""
-        out, previous = [], start
-        for k, (segments, rotations) in enumerate(keys):
-            result = self.statics.move(previous.result, list(segments), list(rotations))
-            reason, penetration = self.check(result, segments)
-            if not reason:
-                results, worst, reason = self.solve_samples(previous, segments, rotations)
-            if reason:
-                return None, k + 1
-            node = Node(-1, -1, tuple(segments), tuple(rotations), result,
-                        float(np.linalg.norm(result.p_tip_W - self.task.p_W_target)),
-                        penetration, previous.depth + 1)
-            self._make_robust(node, results, worst)
-            out.append(node)
-            previous = node
-        return out, len(keys)
+        node = super().moved_node(previous, segments, rotations)
+        if node is None:
+            return None
+        results, worst, reason = self.solve_samples(previous, segments, rotations)
+        if reason:
+            return None
+        self._make_robust(node, results, worst)
+        return node
 
     def heuristic(self, node: Node) -> float:
         """The guided mode's priority, worst over the nominal anatomy and the samples: the
