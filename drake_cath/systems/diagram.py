@@ -39,7 +39,6 @@ ANATOMY_RGBA = (0.85, 0.25, 0.25, 0.3)
 def make_meshcat(host: str = "localhost", port: Optional[int] = None) -> Meshcat:
     """A Meshcat server. It binds to localhost unless the caller asks otherwise: a planning
     workstation must not serve the patient's anatomy to its network by default."""
-    # localhost by default: patient anatomy stays on this workstation unless host= says otherwise.
     params = MeshcatParams(host=host)
     if port is not None:
         params.port = port
