@@ -48,8 +48,9 @@ class FastOptions:
     step_tolerance_rad: float = 1e-9  # a full step this small ends the iteration
     # ... and so does one whose successor, at the observed quadratic rate, would be this
     # small (same active set and exact Hessian over the last two steps).
-    predicted_step_tolerance_rad: float = 1e-12
-    quadratic_step_limit_rad: float = 1e-6  # ... for a step no longer than this
+    # 1e-10 rad moves no node by more than M·l·1e-10 (1e-11 m at M = 80).
+    predicted_step_tolerance_rad: float = 1e-10
+    quadratic_step_limit_rad: float = 1e-5  # ... for a step no longer than this
     converged_violation: float = 1e-9  # Σ wall violation, in segment lengths (~1e-12 m)
     max_step_rad: float = 0.5  # per component; longer QP steps are shortened
     qp_iterations: int = 400
@@ -440,6 +441,10 @@ def solve_fast(statics, problem, warm_start, start_time: float,
     if refusal is not None:
         return statics.make_result(problem, guess, False, refusal,
                                    time.perf_counter() - start_time, solver="fast")
+    if warm_start is None:
+        inserted = _solve_cold_by_insertion(statics, problem, start_time, options)
+        if inserted is not None:
+            return inserted
     try:
         with _single_threaded_blas():
             out = SqpSolver(statics, problem, options).solve(
@@ -469,6 +474,40 @@ def solve_fast(statics, problem, warm_start, start_time: float,
                            np.maximum(snopt.GetDualSolution(binding), 0.0))
         except (StopIteration, RuntimeError):
             pass
+    return result
+
+
+def _solve_cold_by_insertion(statics, problem, start_time, options):
+    """A cold solve whose rest shape crosses the wall, as an operator would make it: from the
+    deepest insertion at which the rest shape still lies inside the lumen, insert the tools
+    one segment per step, each step warm-started from the last (the quasi-static insertion).
+    From a rest shape 100 mm straight through the arch, SQP (and SNOPT) otherwise wander
+    through hundreds of iterations of negative curvature to whichever equilibrium they meet;
+    this one is the equilibrium the inserted tool reaches. None when the rest shape is
+    inside the lumen already (the direct solve is then the right one)."""
+    if not statics.has_walls:
+        return None
+    segments, rotations = list(problem.segments), list(problem.rotations_rad)
+    start = None
+    for retraction in range(max(segments)):
+        shorter = [max(1, m - retraction) for m in segments]
+        rest = problem if retraction == 0 else statics.problem(shorter, rotations)
+        p_W = statics.chain(rest.gamma_rest).p_W
+        d, _ = statics.lumen.signed_distance(p_W[1:])
+        if np.all(d >= rest.node_radius[1:]):
+            start = retraction
+            break
+    if not start:
+        return None  # already inside, or no depth is
+    result = None
+    for retraction in range(start, -1, -1):
+        shorter = [max(1, m - retraction) for m in segments]
+        sub = problem if retraction == 0 else statics.problem(shorter, rotations)
+        result = solve_fast(statics, sub, result, time.perf_counter(), options)
+        if not result.success:
+            return None
+    result.status += f" (cold: inserted from {start} segments back)"
+    result.solve_time_s = time.perf_counter() - start_time
     return result
 
 
