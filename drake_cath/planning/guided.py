@@ -29,6 +29,12 @@ same, guided by the in-lumen geodesic distance g, which the anatomy alone define
   A tip passing beside the ball (against the vessel wall) meets a shorter chord of it, so
   within 2ε + ΔM·l of the target single-segment moves of the innermost tool come first, and
   every pre-bent tool may turn.
+- Descent near the goal: each time a node within 2ε + ΔM·l of the target is closer than any
+  earlier descent got, a pattern search starts from it (`descend`): single-segment moves and
+  halving turns, to the first closer child each time. Inside a branch the size of the goal
+  ball the pre-bent tip rides a wall, and only a few settings bring it within ε of the
+  axis: on the default arch the lattice alone needed 540 explored configurations to find
+  one, with the descent 184.
 - Each child is solved from its parent's shape (DIR_KIN), so every edge is a quasi-static
   move; a configuration already in the tree is not solved again.
 
@@ -52,6 +58,13 @@ from drake_cath.planning.planner import Node, Planner
 
 LAG_WEIGHT = 0.5
 NEAR_TURN_DIVISOR = 3
+# The descent's turns halve from Δθ/NEAR_TURN_DIVISOR down to Δθ/FINEST_TURN_DIVISOR, which
+# sweeps the tip by ~ε/24: finer than that is below the statics' and the robot's resolution.
+FINEST_TURN_DIVISOR = 24
+# The descent may turn a tool past ±180°, where the lattice sweep stops: a shape repeats every
+# turn, but the move from 179° to 181° is a 2° move, not a 358° one. One turn either way is
+# within any robot's rotation limit we know of (ours: 1080°), which execute checks anyway.
+DESCENT_ROTATION_LIMIT_RAD = 2 * math.pi
 
 
 class GuidedSearch(Planner):
@@ -64,6 +77,7 @@ class GuidedSearch(Planner):
         self._queue = []
         self._order = itertools.count()
         self._priority: dict[int, float] = {}
+        self._descended_to = math.inf  # the best distance a descent has ended at
 
     def leading_tool(self, node: Node) -> int:
         return int(np.argmax(node.segments))  # ties: the innermost
@@ -156,6 +170,53 @@ class GuidedSearch(Planner):
             if is_rotation:
                 priority = min(priority, self._priority[index])
             self._push(child, priority)
+            if self.is_near(child) and child.distance_m < self._descended_to:
+                self.descend(child)
+
+    def is_near(self, node: Node) -> bool:
+        return node.distance_m < 2 * self.task.tolerance_m + \
+            self.space.step_segments * self.statics.l
+
+    def descend(self, node: Node):
+        """Pattern search on the tip's distance to the target from a new best node near it:
+        single-segment insertions and retractions of each actuated tool and turns of each
+        pre-bent one, moving to the first child that is closer; when none is, the turn
+        halves, down to Δθ/FINEST_TURN_DIVISOR. The lattice search alone places the tip only
+        to its own step, while inside a narrow branch the pre-bent tip rides a wall and only a
+        few settings of the turns bring it within ε of the axis. Every child is a
+        quasi-static move from the current node and joins the tree (and the queue)."""
+        space = self.space
+        turn = space.step_rotation_rad / NEAR_TURN_DIVISOR
+        finest = space.step_rotation_rad / FINEST_TURN_DIVISOR
+        current = node
+        while self.budget_left() and turn >= finest * (1 - 1e-9):
+            segments, rotations = list(current.segments), list(current.rotations_rad)
+            moves = []
+            for j in space.actuated:
+                moves += [(_shifted(segments, j, d), rotations) for d in (+1, -1)]
+                if _has_prebend(self.statics.tools[j]):
+                    first = self.aim_sign(current, j)
+                    moves += [(segments, _shifted(rotations, j, s * turn))
+                              for s in (first, -first)]
+            better = None
+            for m, t in moves:
+                key = space.clamp(m, t, rotation_limit_rad=DESCENT_ROTATION_LIMIT_RAD)
+                if key == current.key or key in self.index_of or \
+                        any(abs(x) > DESCENT_ROTATION_LIMIT_RAD + 1e-9 for x in t) or \
+                        not self.budget_left():
+                    continue
+                child = self.dir_kin(current, *key)
+                if child is None:
+                    continue
+                self._push(child, min(self.heuristic(child), self._priority[current.index]))
+                if child.distance_m < current.distance_m:
+                    better = child
+                    break
+            if better is None:
+                turn /= 2
+            else:
+                current = better
+        self._descended_to = min(self._descended_to, current.distance_m)
 
 
 def _shifted(values, j, delta):

@@ -104,10 +104,11 @@ class SearchSpace:
         return cls(m0, scenario.initial_rotations_rad(), list(m0), m_max,
                    scenario.actuated_indices(tools), step_m, step_theta)
 
-    def clamp(self, segments, rotations):
+    def clamp(self, segments, rotations, rotation_limit_rad: Optional[float] = None):
         segments = [int(min(max(m, lo), hi)) for m, lo, hi in
                     zip(segments, self.segments_min, self.segments_max)]
-        lo, hi = self.rotation_bounds_rad
+        lo, hi = self.rotation_bounds_rad if rotation_limit_rad is None else \
+            (-rotation_limit_rad, rotation_limit_rad)
         rotations = [float(min(max(t, lo), hi)) for t in rotations]
         return tuple(segments), tuple(round(t, 12) for t in rotations)
 
