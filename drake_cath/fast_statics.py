@@ -92,13 +92,12 @@ class CompiledSmoothLumen:
         self.R_WA, self.p_WA = lumen.R_WA, lumen.p_WA
         self.coeffs = field.coeffs.reshape(-1)
         self.size = field.brick + 3
-        self.fine_lookup = getattr(field, "fine_lookup", None)
 
     @classmethod
     def wrap(cls, lumen):
         field = getattr(lumen, "field", None)
-        needed = ("coeffs", "brick_index", "num_bricks", "origin", "h", "brick", "_strides",
-                  "_conservative")
+        needed = ("coeffs", "brick_index", "num_bricks", "origin", "h", "brick", "fine_ratio",
+                  "fine_flat", "fine_size", "h_fine", "_conservative")
         if field is None or not hasattr(lumen, "R_WA") or not all(
                 hasattr(field, name) for name in needed):
             return lumen
@@ -111,7 +110,12 @@ class CompiledSmoothLumen:
     def _agrees_on_probes(self) -> bool:
         f = self.field
         rng = np.random.default_rng(0)
-        p_A = f.origin + rng.uniform(0, 1, (400, 3)) * (f.box_hi - f.origin)
+        p_A = f.origin + rng.uniform(0, 1, (20000, 3)) * (f.box_hi - f.origin)
+        covered = f.covers(p_A)
+        refined = np.zeros(len(p_A), bool)
+        refined[covered] = f.refined(p_A[covered])
+        # The band, its finely corrected tiles and the fallback beyond, all probed.
+        p_A = np.vstack([p_A[refined][:300], p_A[covered & ~refined][:300], p_A[~covered][:100]])
         p_W = p_A @ self.R_WA.T + self.p_WA
         try:
             d, g = self.lumen.signed_distance(p_W)
@@ -127,34 +131,30 @@ class CompiledSmoothLumen:
 
     def _evaluate(self, p_W, want_hessian):
         f = self.field
-        p = (np.atleast_2d(p_W) - self.p_WA) @ self.R_WA
-        u, cell, brick, ids = f.locate(p)
-        fine = ids >= 0
-        base = ids * f._strides[0] * self.size + (cell - brick * f.brick) @ f._strides
-        d, g, H = fk.tricubic(self.coeffs, np.where(fine, base, 0), self.size, u - cell, f.h,
-                              want_hessian)
-        if self.fine_lookup is not None and fine.any():
-            mask, fine_base, t = self.fine_lookup(u, cell, brick, ids)
-            if mask.any():
-                df, gf, Hf = fk.tricubic(f.fine_flat, fine_base, f.fine_size, t, f.h_fine,
-                                         want_hessian)
-                d[mask] += df
-                g[mask] += gf
-                H[mask] += Hf
-        if not fine.all():
-            d[~fine], g[~fine] = f._conservative(p[~fine])
-            H[~fine] = 0.0
-        return d, g @ self.R_WA.T, H
+        p_W = np.ascontiguousarray(np.atleast_2d(p_W), float)
+        fine = getattr(f, "fine", None)
+        if fine is not None and f.fine_ratio > 1:
+            tiles = (fine.ratio, fine.tile, fine.tile_index, f.fine_flat, f.fine_size, f.h_fine)
+        else:
+            tiles = (1, 1, _NO_TILES, f.coeffs.reshape(-1)[:0], 5, 1.0)
+        d, g, H, in_band = fk.smooth_field(
+            p_W, self.R_WA, self.p_WA, f.origin, f.h, f.brick, f.num_bricks, f.brick_index,
+            self.coeffs, self.size, *tiles, want_hessian)
+        if not in_band.all():
+            out = ~in_band
+            d[out], g_A = f._conservative((p_W[out] - self.p_WA) @ self.R_WA)
+            g[out] = g_A @ self.R_WA.T
+        return d, g, H
 
     def signed_distance(self, p_W):
         d, g, _ = self._evaluate(p_W, False)
         return d, g
 
     def signed_distance_hessian(self, p_W):
-        H = self._evaluate(p_W, True)[2]
-        return self.R_WA @ H @ self.R_WA.T
+        return self._evaluate(p_W, True)[2]
 
 
+_NO_TILES = np.full((0, 1, 1, 1), -1, np.int32)
 _VERIFIED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
@@ -263,19 +263,18 @@ class SqpSolver:
         raise FloatingPointError("the Lagrangian Hessian could not be made positive definite")
 
     def _solve_qp(self, pt: _Point, L, lam0):
-        """Dual active set over the wall constraints: returns (p, λ (M,), Y, rows, G)."""
+        """Dual active set over the wall constraints: returns (p, λ (M,), Y, rows, G) with
+        rows the free (working) constraints at the end, Y = L⁻¹A_rowsᵀ, G = YᵀY."""
         z = dtrtrs(L, pt.grad, lower=1)[0]
         if not self.has_walls:
             return -dtrtrs(L, z, lower=1, trans=1)[0], np.zeros(self.M), None, None, None
         rows = np.flatnonzero((pt.c < CANDIDATE_CLEARANCE) | (lam0 > 0))
+        lam = np.zeros(self.M)
+        lam[rows] = np.maximum(lam0[rows], 0.0)
         while True:
             A = pt.jacobian(rows, self.l)
-            Y = dtrtrs(L, np.ascontiguousarray(A.T), lower=1)[0] if len(rows) else \
-                np.zeros((3 * self.M, 0))
-            Gd = Y.T @ Y
-            h = Y.T @ z - pt.c[rows]
-            lam_rows = _bound_qp(Gd, h, lam0[rows], self.options)
-            p = dtrtrs(L, Y @ lam_rows - z, lower=1, trans=1)[0]
+            p, lam_rows, free, Y = _bound_qp(L, A, z, pt.c[rows], lam[rows], self.options)
+            lam[rows] = lam_rows
             others = np.setdiff1d(np.arange(self.M), rows)
             # |A_k p| ≤ √3 k (k + 1) max|p| in segment lengths: a step this short cannot
             # reach a wall farther than CANDIDATE_CLEARANCE.
@@ -288,9 +287,7 @@ class SqpSolver:
             if len(missed) == 0:
                 break
             rows = np.union1d(rows, missed)
-        lam = np.zeros(self.M)
-        lam[rows] = lam_rows
-        return p, lam, Y, rows, Gd
+        return p, lam, Y, rows[free], Y.T @ Y
 
     # ---- the iteration -----------------------------------------------------------------
 
@@ -352,7 +349,7 @@ class SqpSolver:
     def _second_order_correction(self, pt, p, trial, L, Y, rows, Gd, lam_qp):
         """Step back onto the active constraints' curved surfaces: p + p̂ with
         p̂ = -H⁻¹A_aᵀ (A_a H⁻¹A_aᵀ)⁻¹ c_a(x + p) (the Maratos effect near the solution)."""
-        active = np.flatnonzero(lam_qp[rows] > 0)
+        active = np.flatnonzero(lam_qp[rows] > 0) if rows is not None else []
         if len(active) == 0:
             return None
         Ga = Gd[np.ix_(active, active)]
@@ -365,22 +362,30 @@ class SqpSolver:
         return out if out.finite else None
 
 
-def _bound_qp(G, h, lam0, options: FastOptions) -> np.ndarray:
-    """min ½λᵀGλ - hᵀλ over λ ≥ 0 (G positive semidefinite), by a primal active-set method
-    from the feasible start max(λ0, 0); the working (free) set starts as the previous
-    active set, and every bound the subspace minimiser violates is freed at once."""
-    m = len(h)
+def _bound_qp(L, A, z, c, lam0, options: FastOptions):
+    """The dual of min ½pᵀHp + gᵀp s.t. A p + c ≥ 0 (H = LLᵀ, z = L⁻¹g): min ½λᵀGλ - hᵀλ over
+    λ ≥ 0 with G = YᵀY, Y = L⁻¹Aᵀ, h = Yᵀz - c, by a primal active-set method from the
+    feasible start max(λ0, 0); the working (free) set starts as the previous active set, and
+    every bound the subspace minimiser violates is freed at once. The gradient Gλ - h of
+    the dual is A p + c at p = L⁻ᵀ(Yλ - z), so only the free constraints' columns of Y are
+    ever formed (a few, of the ~40 near the wall). Returns (p, λ, free, Y_free)."""
+    m = len(c)
     lam = np.maximum(lam0, 0.0)
     free = lam > 0
-    if m == 0:
-        return lam
-    ridge = 1e-13 * max(1.0, float(np.max(np.diag(G))))
+    Y = np.zeros((len(z), m), order="F")
+    formed = np.zeros(m, bool)
     for _ in range(options.qp_iterations):
         F = np.flatnonzero(free)
+        new = F[~formed[F]]
+        if len(new):
+            Y[:, new] = dtrtrs(L, np.asfortranarray(A[new].T), lower=1)[0]
+            formed[new] = True
         target = np.zeros(m)
         if len(F):
-            GF = G[np.ix_(F, F)] + ridge * np.eye(len(F))
-            target[F] = np.linalg.solve(GF, h[F])
+            YF = Y[:, F]
+            GF = YF.T @ YF
+            GF[np.diag_indices_from(GF)] += 1e-13 * max(1.0, float(np.max(np.diag(GF))))
+            target[F] = np.linalg.solve(GF, YF.T @ z - c[F])
         negative = F[target[F] < 0]
         if len(negative):
             # Move toward the subspace minimiser until the first multiplier reaches zero.
@@ -392,10 +397,11 @@ def _bound_qp(G, h, lam0, options: FastOptions) -> np.ndarray:
             free[negative[blocking]] = False
             continue
         lam = target
-        slack = G @ lam - h
+        p = dtrtrs(L, (Y[:, F] @ lam[F] if len(F) else 0.0) - z, lower=1, trans=1)[0]
+        slack = A @ p + c
         violated = (~free) & (slack < -options.qp_tolerance)
         if not violated.any():
-            return lam
+            return p, lam, free, Y[:, F]
         free |= violated
     raise FloatingPointError("the wall QP did not settle (degenerate or infeasible contacts)")
 
