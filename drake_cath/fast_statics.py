@@ -211,7 +211,8 @@ class SqpSolver:
 
     # ---- the QP ------------------------------------------------------------------------
 
-    def _hessian(self, pt: _Point, lam: np.ndarray) -> np.ndarray:
+    def _hessian(self, pt: _Point, lam: np.ndarray, rho: float) -> np.ndarray:
+        """∇²L, plus ρ A_aᵀA_a on the active walls (see _factor)."""
         w = -self.scale * self.F
         active = np.flatnonzero(lam > 0)
         if len(active):
@@ -221,29 +222,36 @@ class SqpSolver:
                              pt.coef, w)
         H[np.diag_indices_from(H)] += self.scale * self.Q
         if len(active):
-            hessians = self.lumen.signed_distance_hessian(pt.p_W[active + 1])
-            fk.add_wall_curvature(H, pt.p, pt.B, pt.G, active + 1, hessians,
-                                  -lam[active] / self.l)
+            # A row k is n_kᵀJ_k/l, so ρ A_aᵀA_a joins the wall curvature J_kᵀ(·)J_k.
+            n = pt.normal[active]
+            curvature = (self.lumen.signed_distance_hessian(pt.p_W[active + 1])
+                         * (-lam[active] / self.l)[:, None, None]
+                         + (rho / self.l ** 2) * n[:, :, None] * n[:, None, :])
+            fk.add_wall_curvature(H, pt.p, pt.B, pt.G, active + 1, curvature,
+                                  np.ones(len(active)))
         return H
 
-    def _factor(self, H, pt: _Point, lam: np.ndarray):
-        """Cholesky of H, made positive definite if it is not. First by ρ A_aᵀA_a on the
-        active walls: a constrained equilibrium is a minimum on the wall, not across it, so
-        H itself can be indefinite along the wall normals (the field's facet-scale curvature
-        times a large contact force), and this term leaves the QP step unchanged while the
-        active set holds. The last ρ that worked is tried first. Then, if that is not
-        enough, by flipping the negative eigenvalues. Returns (L, ρ ≥ 0 or λ_min < 0)."""
+    def _factor(self, H, pt: _Point, lam: np.ndarray, rho: float):
+        """Cholesky of H (which holds ρ A_aᵀA_a, ρ = self._rho, from _hessian), made
+        positive definite if it is not. First by ρ A_aᵀA_a on the active walls: a
+        constrained equilibrium is a minimum on the wall, not across it, so ∇²L itself can
+        be indefinite along the wall normals (the field's facet-scale curvature times a
+        large contact force), and this term leaves the QP step unchanged while the active
+        set holds. The last ρ that worked is tried first. Then, if that is not enough, by
+        flipping the negative eigenvalues. Returns (L column-major, ρ ≥ 0 or λ_min < 0)."""
         active = np.flatnonzero(lam > 0)
-        if self._rho == 0.0 or len(active) == 0:
-            L, info = dpotrf(H, lower=1, clean=1)
-            if info == 0:
-                return L, 0.0
+        # H is symmetric, so H.T of a copy is its column-major self: factored in place.
+        L, info = dpotrf(H.copy().T, lower=1, clean=0, overwrite_a=1)
+        if info == 0:
+            return L, rho
+        tried = rho
         if len(active):
             A = pt.jacobian(active, self.l)
             AtA = A.T @ A
-            rho = self._rho or 1.0 / max(1.0, float(np.max(np.diag(AtA))))
-            for _ in range(5):
-                L, info = dpotrf(H + rho * AtA, lower=1, clean=1)
+            rho = 10.0 * rho if rho else 1.0 / max(1.0, float(np.max(np.diag(AtA))))
+            for _ in range(5 if tried == 0.0 else 4):
+                L, info = dpotrf((H + (rho - tried) * AtA).T, lower=1, clean=0,
+                                 overwrite_a=1)
                 if info == 0:
                     self._rho = rho
                     return L, rho
@@ -253,11 +261,12 @@ class SqpSolver:
         # field, a tip about to snap over): flip the negative eigenvalues, which keeps the
         # Newton step in every other direction (a diagonal shift would shrink it).
         self._rho = 0.0
-        Hm = H + rho * AtA if len(active) else H
+        Hm = H + (rho - tried) * AtA if len(active) else H
         values, vectors = np.linalg.eigh(Hm)
         floor = 1e-8 * max(1.0, float(np.max(np.abs(values))))
         modified = (vectors * np.maximum(np.abs(values), floor)) @ vectors.T
-        L, info = dpotrf(0.5 * (modified + modified.T), lower=1, clean=1)
+        L, info = dpotrf(np.asfortranarray(0.5 * (modified + modified.T)), lower=1, clean=0,
+                         overwrite_a=1)
         if info == 0:
             return L, min(float(np.min(values)), -floor)  # < 0: not the exact Hessian
         raise FloatingPointError("the Lagrangian Hessian could not be made positive definite")
@@ -273,7 +282,12 @@ class SqpSolver:
         lam[rows] = np.maximum(lam0[rows], 0.0)
         while True:
             A = pt.jacobian(rows, self.l)
-            p, lam_rows, free, Y = _bound_qp(L, A, z, pt.c[rows], lam[rows], self.options)
+            p, lam_rows, free, Yt, settled = fk.dual_active_set(
+                L, A, z, pt.c[rows], lam[rows], self.options.qp_tolerance,
+                self.options.qp_iterations)
+            if not settled:
+                raise FloatingPointError(
+                    "the wall QP did not settle (degenerate or infeasible contacts)")
             lam[rows] = lam_rows
             others = np.setdiff1d(np.arange(self.M), rows)
             # |A_k p| ≤ √3 k (k + 1) max|p| in segment lengths: a step this short cannot
@@ -287,6 +301,7 @@ class SqpSolver:
             if len(missed) == 0:
                 break
             rows = np.union1d(rows, missed)
+        Y = Yt[free].T
         return p, lam, Y, rows[free], Y.T @ Y
 
     # ---- the iteration -----------------------------------------------------------------
@@ -300,8 +315,9 @@ class SqpSolver:
         if not pt.finite:
             return FastOutcome(pt.x, lam, False, "non-finite start", 0)
         for it in range(1, opts.max_iterations + 1):
-            H = self._hessian(pt, lam)
-            L, shift = self._factor(H, pt, lam)
+            rho = self._rho if np.any(lam > 0) else 0.0
+            H = self._hessian(pt, lam, rho)
+            L, shift = self._factor(H, pt, lam, rho)
             p, lam_qp, Y, rows, Gd = self._solve_qp(pt, L, lam)
             if not np.all(np.isfinite(p)) or not np.all(np.isfinite(lam_qp)):
                 return FastOutcome(pt.x, lam, False, "QP breakdown (non-finite step)", it)
@@ -360,50 +376,6 @@ class SqpSolver:
         correction = -dtrtrs(L, Y[:, active] @ mu, lower=1, trans=1)[0]
         out = _Point(self, pt.x + p + correction)
         return out if out.finite else None
-
-
-def _bound_qp(L, A, z, c, lam0, options: FastOptions):
-    """The dual of min ½pᵀHp + gᵀp s.t. A p + c ≥ 0 (H = LLᵀ, z = L⁻¹g): min ½λᵀGλ - hᵀλ over
-    λ ≥ 0 with G = YᵀY, Y = L⁻¹Aᵀ, h = Yᵀz - c, by a primal active-set method from the
-    feasible start max(λ0, 0); the working (free) set starts as the previous active set, and
-    every bound the subspace minimiser violates is freed at once. The gradient Gλ - h of
-    the dual is A p + c at p = L⁻ᵀ(Yλ - z), so only the free constraints' columns of Y are
-    ever formed (a few, of the ~40 near the wall). Returns (p, λ, free, Y_free)."""
-    m = len(c)
-    lam = np.maximum(lam0, 0.0)
-    free = lam > 0
-    Y = np.zeros((len(z), m), order="F")
-    formed = np.zeros(m, bool)
-    for _ in range(options.qp_iterations):
-        F = np.flatnonzero(free)
-        new = F[~formed[F]]
-        if len(new):
-            Y[:, new] = dtrtrs(L, np.asfortranarray(A[new].T), lower=1)[0]
-            formed[new] = True
-        target = np.zeros(m)
-        if len(F):
-            YF = Y[:, F]
-            GF = YF.T @ YF
-            GF[np.diag_indices_from(GF)] += 1e-13 * max(1.0, float(np.max(np.diag(GF))))
-            target[F] = np.linalg.solve(GF, YF.T @ z - c[F])
-        negative = F[target[F] < 0]
-        if len(negative):
-            # Move toward the subspace minimiser until the first multiplier reaches zero.
-            ratios = lam[negative] / (lam[negative] - target[negative])
-            blocking = int(np.argmin(ratios))
-            lam = lam + ratios[blocking] * (target - lam)
-            lam[negative[blocking]] = 0.0
-            np.maximum(lam, 0.0, out=lam)
-            free[negative[blocking]] = False
-            continue
-        lam = target
-        p = dtrtrs(L, (Y[:, F] @ lam[F] if len(F) else 0.0) - z, lower=1, trans=1)[0]
-        slack = A @ p + c
-        violated = (~free) & (slack < -options.qp_tolerance)
-        if not violated.any():
-            return p, lam, free, Y[:, F]
-        free |= violated
-    raise FloatingPointError("the wall QP did not settle (degenerate or infeasible contacts)")
 
 
 # ---- the entry point used by TelescopingStatics(solver="fast") -----------------------------
