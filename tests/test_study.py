@@ -167,9 +167,10 @@ def test_worker_crash_is_reported_for_its_point(straight_up, tmp_path, monkeypat
 
 
 def test_robust_plan_works_where_the_nominal_fails(straight_up, tmp_path):
-    """Robust mode against b = +1 mm, then also a = -6 mm. The nominal plan stops at the
-    first step within ε, > 1 mm below the target, so it fails at b = +1; the first search
-    must give a plan that works at b = 0 and +1, also when replayed by the study. The
+    """Robust mode against b = +2.5 mm, then also a = -6 mm. The nominal plan ends within
+    l/2 of the target (the guided search polishes its end), so it fails at b = +2.5 > ε; the
+    first search must give a plan that works at b = 0 and +2.5 (a tip 0.5-2 mm above the
+    target, a window wider than l), also when replayed by the study. The
     straight wire's tip cannot follow a 6 mm lateral shift of the target (it stays >= 6 mm
     off), so the second search fails, that sample is dropped and the first plan stands."""
     from drake_cath import study_exec
@@ -178,17 +179,17 @@ def test_robust_plan_works_where_the_nominal_fails(straight_up, tmp_path):
     case = straight_up
     scenario, plan_path = case.scenario, case.plan_path
     nominal_miss = np.linalg.norm(np.array(case.plan.steps[-1].tip_mm) -
-                                  moved_target_mm(case, 0.0, 1.0, 0.0))
+                                  moved_target_mm(case, 0.0, 2.5, 0.0))
     assert nominal_miss > case.tolerance_mm
     spec = GridSpec()
-    spec.robust.samples = [[0.0, 1.0, 0.0], [-6.0, 0.0, 0.0]]
+    spec.robust.samples = [[0.0, 2.5, 0.0], [-6.0, 0.0, 0.0]]
     outcome = plan_robust(scenario, spec, tmp_path / "robust.json")
-    assert outcome.reached and outcome.summary["samples"] == ["(a=0 mm, b=1 mm, α=0°)"]
+    assert outcome.reached and outcome.summary["samples"] == ["(a=0 mm, b=2.5 mm, α=0°)"]
     rounds = outcome.summary["rounds"]
     assert [r["reached"] for r in rounds] == [True, False]
     assert rounds[1]["worst_tip_error_mm"] > 6.0 - case.tolerance_mm
     assert outcome.summary["dropped_samples"][0].startswith("(a=-6 mm, b=0 mm, α=0°): unmet")
-    shifted = GridPoint(0.0, 1.0, 0.0, "b_mm")
+    shifted = GridPoint(0.0, 2.5, 0.0, "b_mm")
     for path, works in ((plan_path, False), (outcome.plan_path, True)):
         world = study_exec._world(study_exec.WorldSource(str(scenario), str(path),
                                                          spec.frame))
@@ -263,20 +264,27 @@ def test_steve_needs_its_own_frame(tmp_path, capsys):
 
 
 def test_robust_cli_widens_the_axial_range(straight_up, tmp_path):
-    """`study --robust` with the sample b = +1 mm: the nominal tip stops 1.83 mm short of the
-    target, so on b ∈ {-1, 0, 1} the nominal range is [-1, 0] (|-1.83 - b| < 2); the robust
-    plan must also reach at b = +1, so its range is [-1, +1]: wider, and narrower nowhere."""
+    """`study --robust` with the sample b = +2 mm on b ∈ {-1, 0, 1, 2}: the straight wire's
+    tip only moves along z, so a plan works at b exactly when its tip is within ε of the
+    target shifted by b. The nominal range follows from the nominal tip; the robust plan
+    must also reach at b = +2 (and so, its tip being within ε of both b = 0 and b = 2, at
+    every b in between), and the table must carry both."""
     case = straight_up
     scenario, plan_path = case.scenario, case.plan_path
     grid = tmp_path / "grid.yaml"
-    grid.write_text("robust:\n  samples: [[0.0, 1.0, 0.0]]\n")
+    grid.write_text("robust:\n  samples: [[0.0, 2.0, 0.0]]\n")
     out = tmp_path / "out"
     assert run_study(scenario, plan_path, out, "--grid", str(grid), "--axis-range",
-                     "b_mm=-1:1:1", "--no-joint", "--workers", "1", "--robust") == 0
+                     "b_mm=-1:2:1", "--no-joint", "--workers", "1", "--robust") == 0
     nominal = json.loads((out / "study.json").read_text())
     robust = json.loads((out / "robust" / "study.json").read_text())
-    assert nominal["tolerance_ranges"]["b_mm"] == [-1.0, 0.0]
-    assert robust["tolerance_ranges"]["b_mm"] == [-1.0, 1.0]
+    tip = np.array(case.plan.steps[-1].tip_mm)
+    works = [b for b in (-1.0, 0.0, 1.0, 2.0)
+             if np.linalg.norm(tip - moved_target_mm(case, 0.0, b, 0.0)) < case.tolerance_mm]
+    assert 2.0 not in works, "the nominal plan must miss the sample for this test to mean much"
+    assert nominal["tolerance_ranges"]["b_mm"] == [min(works), max(works)]
+    low, high = robust["tolerance_ranges"]["b_mm"]
+    assert high == 2.0 and low <= 0.0
     assert nominal["robust"]["tolerance_ranges"] == robust["tolerance_ranges"]
-    assert robust["robust_planning"]["samples"] == ["(a=0 mm, b=1 mm, α=0°)"]
+    assert robust["robust_planning"]["samples"] == ["(a=0 mm, b=2 mm, α=0°)"]
     assert robust["nominal_replay"]["reproduces_plan"]

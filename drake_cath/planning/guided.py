@@ -172,12 +172,24 @@ class GuidedSearch(Planner):
             self._push(child, priority)
             if self.is_near(child) and child.distance_m < self._descended_to:
                 self.descend(child)
+        if self.goal is not None:
+            self.polish()
 
     def is_near(self, node: Node) -> bool:
         return node.distance_m < 2 * self.task.tolerance_m + \
             self.space.step_segments * self.statics.l
 
-    def descend(self, node: Node):
+    def polish(self):
+        """Once the goal is reached, the descent goes on from the goal node until no move
+        brings the tip closer (within the budgets): the plan then ends as deep inside the
+        goal ball as these moves allow, which is margin against the anatomy's motion and
+        the model's error, not only a tip that scraped in at ε."""
+        reached = self.goal
+        end = self.descend(reached, stop_at_goal=False)
+        if end.distance_m < reached.distance_m:
+            self.goal = end
+
+    def descend(self, node: Node, stop_at_goal: bool = True) -> Node:
         """Pattern search on the tip's distance to the target from a new best node near it:
         single-segment insertions and retractions of each actuated tool and turns of each
         pre-bent one, moving to the first child that is closer; when none is, the turn
@@ -189,7 +201,11 @@ class GuidedSearch(Planner):
         turn = space.step_rotation_rad / NEAR_TURN_DIVISOR
         finest = space.step_rotation_rad / FINEST_TURN_DIVISOR
         current = node
-        while self.budget_left() and turn >= finest * (1 - 1e-9):
+
+        def budget_left():
+            return self.budget_left() if stop_at_goal else self.within_budget()
+
+        while budget_left() and turn >= finest * (1 - 1e-9):
             segments, rotations = list(current.segments), list(current.rotations_rad)
             moves = []
             for j in space.actuated:
@@ -203,12 +219,13 @@ class GuidedSearch(Planner):
                 key = space.clamp(m, t, rotation_limit_rad=DESCENT_ROTATION_LIMIT_RAD)
                 if key == current.key or key in self.index_of or \
                         any(abs(x) > DESCENT_ROTATION_LIMIT_RAD + 1e-9 for x in t) or \
-                        not self.budget_left():
+                        not budget_left():
                     continue
                 child = self.dir_kin(current, *key)
                 if child is None:
                     continue
-                self._push(child, min(self.heuristic(child), self._priority[current.index]))
+                self._push(child, min(self.heuristic(child),
+                                      self._priority.get(current.index, math.inf)))
                 if child.distance_m < current.distance_m:
                     better = child
                     break
@@ -217,6 +234,7 @@ class GuidedSearch(Planner):
             else:
                 current = better
         self._descended_to = min(self._descended_to, current.distance_m)
+        return current
 
 
 def _shifted(values, j, delta):

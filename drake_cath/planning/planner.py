@@ -212,8 +212,10 @@ class Planner:
         return time.perf_counter() - self._start
 
     def budget_left(self) -> bool:
-        return (self.goal is None and len(self.attempts) < self.max_explored
-                and self.elapsed_s() < self.time_budget_s)
+        return self.goal is None and self.within_budget()
+
+    def within_budget(self) -> bool:
+        return len(self.attempts) < self.max_explored and self.elapsed_s() < self.time_budget_s
 
     def stop_reason(self) -> str:
         if self.goal is not None:
