@@ -402,7 +402,7 @@ def warm_multipliers(statics, problem, warm_start) -> Optional[np.ndarray]:
 def _refusal(statics, problem) -> Optional[str]:
     if not statics.has_walls:
         return None
-    d, _ = statics.lumen.signed_distance(statics.p_WB[None, :])
+    d, _ = CompiledSmoothLumen.wrap(statics.lumen).signed_distance(statics.p_WB[None, :])
     clearance = float(d[0]) - problem.node_radius[0]
     if clearance < -statics.l:
         return (f"refused: the tool base is {-clearance * 1e3:.3g} mm outside the lumen, so no "
@@ -414,7 +414,9 @@ def solve_fast(statics, problem, warm_start, start_time: float,
                options: Optional[FastOptions] = None):
     """SQP on the statics problem; SNOPT on the MathematicalProgram if it fails."""
     from drake_cath.statics import _status_text
-    guess = statics.initial_guess(problem, warm_start).ravel()
+    guess = _secant_guess(problem, warm_start)
+    if guess is None:
+        guess = statics.initial_guess(problem, warm_start).ravel()
     refusal = _refusal(statics, problem)
     if refusal is not None:
         return statics.make_result(problem, guess, False, refusal,
@@ -434,6 +436,7 @@ def solve_fast(statics, problem, warm_start, start_time: float,
                                      time.perf_counter() - start_time, solver="fast")
         if result.success:
             _attach_forces(statics, problem, result, out.multipliers)
+            _remember_predecessor(result, warm_start)
             return result
         reason = result.status
     else:
@@ -487,6 +490,42 @@ def _solve_cold_by_insertion(statics, problem, start_time, options):
     result.status += f" (cold: inserted from {start} segments back)"
     result.solve_time_s = time.perf_counter() - start_time
     return result
+
+
+def _remember_predecessor(result, warm_start):
+    """Keeps the warm start's configuration and shape on the result (not the whole
+    result: a sequence must not become a linked list), for _secant_guess."""
+    if getattr(warm_start, "gamma", None) is not None:
+        result.fast_predecessor = (list(warm_start.segments), list(warm_start.rotations_rad),
+                                   warm_start.gamma)
+
+
+def _secant_guess(problem, warm_start) -> Optional[np.ndarray]:
+    """A move that repeats the warm start's own move (the same segments inserted, the same
+    rotation; one segment or none at a time) continues it: γ = γ₁ + (γ₁ - γ₀), per segment
+    index counted from the base, the new tip segments copying the last corrected one.
+    Along an insertion this predicts the shape of the wire's proximal part, which follows
+    the wall, to second order (arch M = 80: 4 SQP iterations a step instead of 5-6); the
+    pre-bent tip still needs the first iteration's step. None otherwise."""
+    before = getattr(warm_start, "fast_predecessor", None)
+    if before is None or getattr(warm_start, "gamma", None) is None:
+        return None
+    segments_a, rotations_a, a = before
+    b = warm_start.gamma
+    step_before = np.subtract(warm_start.segments, segments_a)
+    step_now = np.subtract(problem.segments, warm_start.segments)
+    turn_before = np.subtract(warm_start.rotations_rad, rotations_a)
+    turn_now = np.subtract(problem.rotations_rad, warm_start.rotations_rad)
+    grown, M = len(b) - len(a), problem.num_segments
+    if (not np.array_equal(step_before, step_now) or
+            not np.allclose(turn_before, turn_now, rtol=0, atol=1e-12) or
+            M - len(b) != grown or grown not in (0, 1)):
+        return None
+    guess = np.empty((M, 3))
+    n = len(a)
+    guess[:n] = 2.0 * b[:n] - a
+    guess[n:] = guess[n - 1]
+    return guess.ravel()
 
 
 def _fallback_options(statics, options: Optional[FastOptions]):
