@@ -141,3 +141,25 @@ def test_derived_steps_from_tolerance_and_tip_shape():
     step_m, step_theta = derived_steps(scenario, [wire], 2 * MM)
     assert step_m == 3  # 3 x 1.25 mm <= 2ε = 4 mm < 4 x 1.25 mm
     assert step_theta == pytest.approx(2 * MM / exact)
+
+
+def test_descent_places_the_tip_between_the_lattice_turns():
+    """The target is the tip of V* = (16 segments, 47°), reached from V(0) quasi-statically,
+    with ε = 0.1 mm. The lattice turns by Δθ = 30° and, near the goal, Δθ/3 = 10°: its
+    nearest turns at 16 segments (40°, 50°) land farther than ε, so only the descent, whose
+    turns halve down to Δθ/24 = 1.25°, can reach it, at a turn within 1.25° of 47°."""
+    statics, task, space = _torus_case(target_angle_deg=35.0)
+    v0 = statics.solve([4], [0.0])
+    target = statics.move(v0, [16], [math.radians(47.0)])
+    task.p_W_target, task.tolerance_m = target.p_tip_W.copy(), 0.1 * MM
+    for lattice_turn in (40.0, 50.0):
+        near = statics.move(v0, [16], [math.radians(lattice_turn)])
+        assert np.linalg.norm(near.p_tip_W - task.p_W_target) > task.tolerance_m
+    planner = GuidedSearch(statics, task, space, max_explored=200,
+                           geodesic=_torus_geodesic(task, statics))
+    result = planner.plan()
+    assert result.reached, result.stop_reason
+    goal = result.path()[-1]
+    assert goal.distance_m < task.tolerance_m
+    assert goal.segments == (16,)
+    assert abs(math.degrees(goal.rotations_rad[0]) - 47.0) <= 1.25
