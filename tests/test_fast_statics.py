@@ -287,3 +287,25 @@ def test_fast_path_passes_the_exact_validation_cases():
         fast = validation.cantilever_tip_deflection(kind, load, 10, "fast")
         snopt = validation.cantilever_tip_deflection(kind, load, 10, "snopt")
         assert fast == pytest.approx(snopt, rel=1e-7)
+
+
+@pytest.mark.parametrize("case", ["torus", "arch"])
+def test_a_cold_solve_through_the_wall_is_the_quasi_static_insertion(case, arch):
+    """The rest shape at M = 60 crosses the wall in both lumens; the cold solve must be the
+    equilibrium an insertion one segment per step from M = 1 reaches (not wherever an
+    optimizer lands from the straight shape), feasible and resting on the wall."""
+    if case == "torus":
+        fast, theta = torus_tube_case("fast")
+    else:
+        fast, theta = arch_statics(arch, "fast"), 0.0
+    M = 60
+    rest = fast.chain(fast.problem([M], [theta]).gamma_rest).p_W
+    assert np.min(fast.lumen.signed_distance(rest[1:])[0]) < -1e-3
+    cold = fast.solve([M], [theta])
+    assert cold.success and cold.solver == "fast" and "cold: inserted" in cold.status
+    inserted = None
+    for m in range(1, M + 1):
+        inserted = fast.solve([m], [theta], warm_start=inserted)
+    assert np.max(np.abs(cold.p_W - inserted.p_W)) <= 1e-9
+    assert cold.max_violation_m <= 1e-9 and len(cold.contact_nodes) >= 1
+    assert set(cold.contact_nodes.tolist()) == set(inserted.contact_nodes.tolist())
