@@ -51,6 +51,11 @@ class FastOptions:
     # 1e-10 rad moves no node by more than M·l·1e-10 (1e-11 m at M = 80).
     predicted_step_tolerance_rad: float = 1e-10
     quadratic_step_limit_rad: float = 1e-5  # ... for a step no longer than this
+    # ... after one no longer than this: a long first step that fixed one segment's
+    # bending (the pre-bent tip's transition after an insertion) can shrink the next far
+    # faster than the quadratic rate, and the rate it suggests is then too optimistic
+    # (torus M = 40 from a secant guess: 0.098, 4.9e-6 rad and stopped, energy 8e-9 off).
+    quadratic_previous_limit_rad: float = 1e-3
     converged_violation: float = 1e-9  # Σ wall violation, in segment lengths (~1e-12 m)
     max_step_rad: float = 0.5  # per component; longer QP steps are shortened
     qp_iterations: int = 400
@@ -352,6 +357,7 @@ class SqpSolver:
             if alpha == 1.0 and pt.violation <= opts.converged_violation:
                 quadratic = (previous is not None and previous[1] == active and previous[2]
                              and exact and step <= opts.quadratic_step_limit_rad
+                             and previous[0] <= opts.quadratic_previous_limit_rad
                              and step * (step / previous[0]) ** 2
                              <= opts.predicted_step_tolerance_rad)
                 if step <= opts.step_tolerance_rad or quadratic:

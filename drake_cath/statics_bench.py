@@ -4,7 +4,10 @@ Two lumens: the torus tube of the statics issue (centreline radius 40 mm, lumen 
 12 mm, pre-bend toward the inside of the curve) and the default arch
 (models/anatomy/arch_type1.yaml, the guidewire from the anatomy's start pose). In each:
 
-- cold: a solve at M = 40 and 80 from the rest shape (median of `--repeats` runs);
+- cold: a solve at M = 40 and 80 with no warm start (median of `--repeats` runs). Where
+  the rest shape crosses the wall the fast path makes it as a quasi-static insertion and
+  SNOPT solves from the rest shape, so they may find different equilibria: the row gives
+  both energies, a `note`, and the fast SQP from SNOPT's own start (`fast_from_rest_*`);
 - warm insertion: the quasi-static insertion M = 40 -> 80, one segment per step, each
   solver warm-started from its own previous shape; the row for M is the median over the
   INSERTION_WINDOW steps ending at M (M = 40: the first steps of the sequence);
@@ -123,6 +126,35 @@ def _row(snopt_ms: Timing, fast_ms: Timing, contacts, **extra) -> dict:
     return row
 
 
+def _cold_comparison(solvers, M: int, results) -> dict:
+    """What the two cold solves found. Where the rest shape crosses the wall the fast path
+    inserts the tool quasi-statically, while SNOPT solves from the rest shape: they can end
+    in different equilibria, and then the cold ratio compares two different answers. The
+    fast SQP from the same rest shape as SNOPT (once) is the like-for-like solve."""
+    fast, snopt = results["fast"], results["snopt"]
+    statics, theta = solvers["fast"]
+    from_rest, ms = _timed_solve(statics, M, theta,
+                                 statics.problem([M], [theta]).gamma_rest.copy())
+    rel = abs(fast.energy_J - snopt.energy_J) / abs(snopt.energy_J)
+    same = rel <= 1e-8 and set(fast.contact_nodes.tolist()) == set(snopt.contact_nodes.tolist())
+    inserted = "cold: inserted" in fast.status
+    if same:
+        note = "same equilibrium"
+    else:
+        note = (f"different equilibria: fast = the quasi-static insertion's "
+                f"({fast.energy_J:.4g} J), snopt = its solve from the rest shape, which "
+                f"crosses the wall ({snopt.energy_J:.4g} J): the ratio compares two answers"
+                if inserted else "different equilibria from the same rest shape")
+    return {"energy_rel_diff": rel, "fast_energy_J": fast.energy_J,
+            "snopt_energy_J": snopt.energy_J, "snopt_contacts": len(snopt.contact_nodes),
+            "fast_cold_path": fast.status.split("(cold: ")[-1].rstrip(")") if inserted
+            else "direct", "note": note,
+            "fast_from_rest_ms": float(ms), "fast_from_rest_solver": from_rest.solver,
+            "fast_from_rest_energy_J": from_rest.energy_J,
+            "fast_from_rest_vs_snopt_energy_rel": abs(from_rest.energy_J - snopt.energy_J)
+            / abs(snopt.energy_J)}
+
+
 def bench_case(case: str, repeats: int) -> tuple[dict, dict]:
     rows, agreement = {}, {}
     start = approach_shape(case, SEGMENT_COUNTS[0] - 1)
@@ -148,9 +180,7 @@ def bench_case(case: str, repeats: int) -> tuple[dict, dict]:
                 cold[name].append(ms)
         rows[f"{case}_M{M}_cold"] = _row(
             _median(cold["snopt"]), _median(cold["fast"]),
-            len(results["fast"].contact_nodes),
-            energy_rel_diff=abs(results["fast"].energy_J - results["snopt"].energy_J)
-            / abs(results["snopt"].energy_J))
+            len(results["fast"].contact_nodes), **_cold_comparison(solvers, M, results))
         index = M - SEGMENT_COUNTS[0]
         window = slice(max(0, index - INSERTION_WINDOW + 1), index + 1) if index else \
             slice(0, INSERTION_WINDOW)
