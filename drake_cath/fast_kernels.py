@@ -43,6 +43,13 @@ def _factorials():
 def coefficients(t, fact):
     """sinc = sin θ/θ, a = (1-cos θ)/θ², b = (θ-sin θ)/θ³ and a', a'', b', b'' in t = θ²."""
     out = np.zeros(7)
+    _coefficients_into(t, fact, out)
+    return out
+
+
+@njit(cache=True)
+def _coefficients_into(t, fact, out):
+    out[:] = 0.0
     if t < _SERIES_BELOW:
         tp = 1.0  # t^n
         for n in range(_TERMS):
@@ -63,7 +70,7 @@ def coefficients(t, fact):
             out[4] += sign * n * (n - 1) * tp / fact[2 * n + 2]
             out[6] += sign * n * (n - 1) * tp / fact[2 * n + 3]
             tp *= t
-        return out
+        return
     th = np.sqrt(t)
     s, c = np.sin(th), np.cos(th)
     out[0] = s / th
@@ -73,7 +80,6 @@ def coefficients(t, fact):
     out[4] = (t * c - 5.0 * th * s + 8.0 - 8.0 * c) / (4.0 * t * t * t)
     out[5] = (-2.0 * th - th * c + 3.0 * s) / (2.0 * t * t * th)
     out[6] = (8.0 * th + 7.0 * th * c + t * s - 15.0 * s) / (4.0 * t * t * t * th)
-    return out
 
 
 @njit(cache=True)
@@ -94,7 +100,8 @@ def _cross(a, b):
 @njit(cache=True)
 def chain(gamma, l, R0):
     """Node positions (relative to the base) and frames, and per segment: the chord
-    Jacobian D, J_l, B, G and the coefficients (M, 7)."""
+    Jacobian D, J_l, B, G and the coefficients (M, 7). Written out in scalars: small
+    temporaries cost more than the arithmetic here."""
     fact = _factorials()
     M = gamma.shape[0]
     p = np.zeros((M + 1, 3))
@@ -104,37 +111,68 @@ def chain(gamma, l, R0):
     B = np.empty((M, 3, 3))
     G = np.empty((M, 3, 3))
     coef = np.empty((M, 7))
+    E = np.empty((3, 3))
+    w = np.empty(3)
+    cross_e3 = np.empty(3)
+    double = np.empty(3)
+    chord = np.empty(3)
     R[0] = R0
-    I3 = np.eye(3)
     for s in range(M):
-        w = gamma[s]
+        w[0], w[1], w[2] = gamma[s, 0], gamma[s, 1], gamma[s, 2]
         t = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
-        k = coefficients(t, fact)
-        coef[s] = k
-        a, b, da, db = k[1], k[2], k[3], k[5]
-        W = _skew(w)
-        W2 = _mm(W, W)
-        E = I3 + k[0] * W + a * W2
-        Jl[s] = I3 + a * W + b * W2
-        cross_e3 = np.array([w[1], -w[0], 0.0])
-        double = np.array([w[2] * w[0], w[2] * w[1], w[2] * w[2] - t])
-        chord = np.array([a * cross_e3[0] + b * double[0], a * cross_e3[1] + b * double[1],
-                          1.0 + a * cross_e3[2] + b * double[2]])
-        Ds = np.zeros((3, 3))
-        Ds[0, 1] += a
-        Ds[1, 0] -= a
+        k = coef[s]
+        _coefficients_into(t, fact, k)
+        sinc, a, b, da, db = k[0], k[1], k[2], k[3], k[5]
+        # [w]^ and [w]^² = w wᵀ - t I
         for i in range(3):
-            Ds[i, i] += b * w[2]
-            Ds[i, 2] += b * w[i]
-            Ds[2, i] -= 2.0 * b * w[i]
             for j in range(3):
-                Ds[i, j] += 2.0 * (cross_e3[i] * da + double[i] * db) * w[j]
-        D[s] = Ds
-        p[s + 1] = p[s] + l * _mv(R[s], chord)
-        R[s + 1] = _mm(R[s], E)
-        B[s] = _mm(R[s], Jl[s])
+                W2 = w[i] * w[j] - (t if i == j else 0.0)
+                E[i, j] = (1.0 if i == j else 0.0) + a * W2
+                Jl[s, i, j] = (1.0 if i == j else 0.0) + b * W2
+        E[0, 1] -= sinc * w[2]
+        E[0, 2] += sinc * w[1]
+        E[1, 0] += sinc * w[2]
+        E[1, 2] -= sinc * w[0]
+        E[2, 0] -= sinc * w[1]
+        E[2, 1] += sinc * w[0]
+        Jl[s, 0, 1] -= a * w[2]
+        Jl[s, 0, 2] += a * w[1]
+        Jl[s, 1, 0] += a * w[2]
+        Jl[s, 1, 2] -= a * w[0]
+        Jl[s, 2, 0] -= a * w[1]
+        Jl[s, 2, 1] += a * w[0]
+        cross_e3[0], cross_e3[1], cross_e3[2] = w[1], -w[0], 0.0
+        double[0], double[1], double[2] = w[2] * w[0], w[2] * w[1], w[2] * w[2] - t
+        for i in range(3):
+            chord[i] = a * cross_e3[i] + b * double[i]
+        chord[2] += 1.0
+        for i in range(3):
+            for j in range(3):
+                D[s, i, j] = 2.0 * (cross_e3[i] * da + double[i] * db) * w[j]
+        for i in range(3):
+            D[s, i, i] += b * w[2]
+            D[s, i, 2] += b * w[i]
+            D[s, 2, i] -= 2.0 * b * w[i]
+        D[s, 0, 1] += a
+        D[s, 1, 0] -= a
+        for i in range(3):
+            p[s + 1, i] = p[s, i] + l * (R[s, i, 0] * chord[0] + R[s, i, 1] * chord[1]
+                                         + R[s, i, 2] * chord[2])
+            for j in range(3):
+                R[s + 1, i, j] = R[s, i, 0] * E[0, j] + R[s, i, 1] * E[1, j] + R[s, i, 2] * E[2, j]
+                B[s, i, j] = (R[s, i, 0] * Jl[s, 0, j] + R[s, i, 1] * Jl[s, 1, j]
+                              + R[s, i, 2] * Jl[s, 2, j])
     for s in range(M):
-        G[s] = l * _mm(R[s], D[s]) + _mm(_skew(p[s + 1]), B[s])
+        x, y, z = p[s + 1, 0], p[s + 1, 1], p[s + 1, 2]
+        for j in range(3):
+            rd0 = R[s, 0, 0] * D[s, 0, j] + R[s, 0, 1] * D[s, 1, j] + R[s, 0, 2] * D[s, 2, j]
+            rd1 = R[s, 1, 0] * D[s, 0, j] + R[s, 1, 1] * D[s, 1, j] + R[s, 1, 2] * D[s, 2, j]
+            rd2 = R[s, 2, 0] * D[s, 0, j] + R[s, 2, 1] * D[s, 1, j] + R[s, 2, 2] * D[s, 2, j]
+            b0, b1, b2 = B[s, 0, j], B[s, 1, j], B[s, 2, j]
+            # l R D + [p_{s+1}]^ B
+            G[s, 0, j] = l * rd0 - z * b1 + y * b2
+            G[s, 1, j] = l * rd1 + z * b0 - x * b2
+            G[s, 2, j] = l * rd2 - y * b0 + x * b1
     return p, R, D, Jl, B, G, coef
 
 
@@ -250,20 +288,85 @@ def _mtv(A, v):
 
 
 @njit(cache=True)
+def _add_chord_hessian(w, k, v, scale, H, r):
+    """H[r:r+3, r:r+3] += scale ∇²_γ (c(γ)·v)."""
+    t = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+    b, da, dda, db, ddb = k[2], k[3], k[4], k[5], k[6]
+    q0, q1, q2 = -v[1], v[0], 0.0
+    phi = w[0] * q0 + w[1] * q1
+    wv = w[0] * v[0] + w[1] * v[1] + w[2] * v[2]
+    psi = w[2] * wv - t * v[2]
+    d0 = w[2] * v[0] - 2 * v[2] * w[0]
+    d1 = w[2] * v[1] - 2 * v[2] * w[1]
+    d2 = wv + w[2] * v[2] - 2 * v[2] * w[2]
+    for i in range(3):
+        qi = q0 if i == 0 else (q1 if i == 1 else q2)
+        di = d0 if i == 0 else (d1 if i == 1 else d2)
+        for j in range(3):
+            qj = q0 if j == 0 else (q1 if j == 1 else q2)
+            dj = d0 if j == 0 else (d1 if j == 1 else d2)
+            h = (4 * dda * phi + 4 * ddb * psi) * w[i] * w[j]
+            h += 2 * da * (w[i] * qj + qi * w[j]) + 2 * db * (w[i] * dj + di * w[j])
+            d2psi = -2 * v[2] if i == j else 0.0
+            if i == 2:
+                d2psi += v[j]
+            if j == 2:
+                d2psi += v[i]
+            h += b * d2psi
+            if i == j:
+                h += 2 * da * phi + 2 * db * psi
+            H[r + i, r + j] += scale * h
+
+
+@njit(cache=True)
+def _add_left_jacobian_transpose_derivative(w, k, u, H, r):
+    """H[r:r+3, r:r+3] += ∂(J_l(γ)ᵀ u)/∂γ at fixed u."""
+    t = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+    a, b, da, db = k[1], k[2], k[3], k[5]
+    wu = w[0] * u[0] + w[1] * u[1] + w[2] * u[2]
+    x0 = w[1] * u[2] - w[2] * u[1]
+    x1 = w[2] * u[0] - w[0] * u[2]
+    x2 = w[0] * u[1] - w[1] * u[0]
+    for i in range(3):
+        wxu = x0 if i == 0 else (x1 if i == 1 else x2)
+        dbl = wu * w[i] - t * u[i]
+        for j in range(3):
+            h = -wxu * 2 * da * w[j] + dbl * 2 * db * w[j]
+            h += b * ((wu if i == j else 0.0) + w[i] * u[j] - 2 * u[i] * w[j])
+            H[r + i, r + j] += h
+    # a [u]^
+    H[r + 0, r + 1] -= a * u[2]
+    H[r + 0, r + 2] += a * u[1]
+    H[r + 1, r + 0] += a * u[2]
+    H[r + 1, r + 2] -= a * u[0]
+    H[r + 2, r + 0] -= a * u[1]
+    H[r + 2, r + 1] += a * u[0]
+
+
+@njit(cache=True)
 def force_hessian(gamma, l, p, R, D, Jl, B, coef, w):
-    """∇²_γ Σ_k w_k·p_k at fixed w (3M, 3M), by suffix sums (see the module docstring)."""
+    """∇²_γ Σ_k w_k·p_k at fixed w (3M, 3M), by suffix sums (see the module docstring).
+    J_sᵀR_sᵀ = B_sᵀ. Scalar loops: small temporaries cost more than the arithmetic."""
     M = B.shape[0]
-    H = np.empty((3 * M, 3 * M))
+    H = np.zeros((3 * M, 3 * M))
     P = np.empty((M, 3, 3))
     Wsum = np.zeros(3)
     Msum = np.zeros(3)
     S = np.zeros((3, 3))
     N = np.empty((3, 3))
+    RD = np.empty((3, 3))
+    BN = np.empty((3, 3))
+    v = np.empty(3)
+    u = np.empty(3)
+    m = np.empty(3)
     trace = 0.0
     for s in range(M - 1, -1, -1):
         wk, pk = w[s + 1], p[s + 1]
-        Wsum += wk
-        Msum += _cross(pk, wk)
+        for i in range(3):
+            Wsum[i] += wk[i]
+        Msum[0] += pk[1] * wk[2] - pk[2] * wk[1]
+        Msum[1] += pk[2] * wk[0] - pk[0] * wk[2]
+        Msum[2] += pk[0] * wk[1] - pk[1] * wk[0]
         for i in range(3):
             for j in range(3):
                 S[i, j] += wk[i] * pk[j]
@@ -274,18 +377,31 @@ def force_hessian(gamma, l, p, R, D, Jl, B, coef, w):
             for j in range(3):
                 N[i, j] = S[i, j] - Wsum[i] * pk[j]
             N[i, i] -= diag
-        Rs = R[s]
-        v = _mtv(Rs, Wsum)
-        u = _mtv(Rs, Msum - _cross(pk, Wsum))
-        JRt = _mm(Jl[s].T, Rs.T)  # J_sᵀ R_sᵀ
-        DRt = _mm(D[s].T, Rs.T)
-        P[s] = l * _mm(DRt, _skew(Wsum)) + _mm(JRt, N)
-        Hss = (l * _chord_hessian(gamma[s], coef[s], v)
-               + _left_jacobian_transpose_derivative(gamma[s], coef[s], u)
-               + _mm(_mm(JRt, N.T), B[s]))
+        # m = Msum - p_{s+1} × Wsum; v = R_sᵀ Wsum, u = R_sᵀ m
+        m[0] = Msum[0] - (pk[1] * Wsum[2] - pk[2] * Wsum[1])
+        m[1] = Msum[1] - (pk[2] * Wsum[0] - pk[0] * Wsum[2])
+        m[2] = Msum[2] - (pk[0] * Wsum[1] - pk[1] * Wsum[0])
+        for j in range(3):
+            v[j] = R[s, 0, j] * Wsum[0] + R[s, 1, j] * Wsum[1] + R[s, 2, j] * Wsum[2]
+            u[j] = R[s, 0, j] * m[0] + R[s, 1, j] * m[1] + R[s, 2, j] * m[2]
         for i in range(3):
             for j in range(3):
-                H[3 * s + i, 3 * s + j] = Hss[i, j]
+                RD[i, j] = R[s, i, 0] * D[s, 0, j] + R[s, i, 1] * D[s, 1, j] + R[s, i, 2] * D[s, 2, j]
+        # P_s = l (R_s D_s)ᵀ [W]^ + B_sᵀ N
+        for i in range(3):
+            r0, r1, r2 = RD[0, i], RD[1, i], RD[2, i]
+            P[s, i, 0] = l * (r1 * Wsum[2] - r2 * Wsum[1])
+            P[s, i, 1] = l * (r2 * Wsum[0] - r0 * Wsum[2])
+            P[s, i, 2] = l * (r0 * Wsum[1] - r1 * Wsum[0])
+            for j in range(3):
+                P[s, i, j] += B[s, 0, i] * N[0, j] + B[s, 1, i] * N[1, j] + B[s, 2, i] * N[2, j]
+                BN[i, j] = B[s, 0, i] * N[j, 0] + B[s, 1, i] * N[j, 1] + B[s, 2, i] * N[j, 2]
+        r = 3 * s
+        _add_chord_hessian(gamma[s], coef[s], v, l, H, r)
+        _add_left_jacobian_transpose_derivative(gamma[s], coef[s], u, H, r)
+        for i in range(3):
+            for j in range(3):
+                H[r + i, r + j] += BN[i, 0] * B[s, 0, j] + BN[i, 1] * B[s, 1, j] + BN[i, 2] * B[s, 2, j]
     for s in range(M):
         for t in range(s):
             for i in range(3):

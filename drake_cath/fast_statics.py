@@ -24,6 +24,7 @@ than a segment length is refused outright: no shape can satisfy the wall there.
 
 import dataclasses
 import time
+import types
 import weakref
 from typing import Optional
 
@@ -475,12 +476,13 @@ def _solve_cold_by_insertion(statics, problem, start_time, options):
     if not statics.has_walls:
         return None
     segments, rotations = list(problem.segments), list(problem.rotations_rad)
+    lumen = CompiledSmoothLumen.wrap(statics.lumen)
     start = None
     for retraction in range(max(segments)):
         shorter = [max(1, m - retraction) for m in segments]
         rest = problem if retraction == 0 else statics.problem(shorter, rotations)
-        p_W = statics.chain(rest.gamma_rest).p_W
-        d, _ = statics.lumen.signed_distance(p_W[1:])
+        p = fk.chain(rest.gamma_rest, statics.l, statics.R_WB)[0]
+        d, _ = lumen.signed_distance(p[1:] + statics.p_WB)
         if np.all(d >= rest.node_radius[1:]):
             start = retraction
             break
@@ -490,12 +492,39 @@ def _solve_cold_by_insertion(statics, problem, start_time, options):
     for retraction in range(start, -1, -1):
         shorter = [max(1, m - retraction) for m in segments]
         sub = problem if retraction == 0 else statics.problem(shorter, rotations)
-        result = solve_fast(statics, sub, result, time.perf_counter(), options)
-        if not result.success:
-            return None
+        # The steps on the way are bare SQP solves (checked only by its own feasibility,
+        # ~1e-12 m); the last one, and any the SQP cannot make, go through solve_fast.
+        step = _bare_step(statics, sub, result, options) if retraction else None
+        if step is None:
+            step = solve_fast(statics, sub, result, time.perf_counter(), options)
+            if not step.success:
+                return None
+        result = step
     result.status += f" (cold: inserted from {start} segments back)"
     result.solve_time_s = time.perf_counter() - start_time
     return result
+
+
+def _bare_step(statics, problem, warm_start, options):
+    """One SQP solve as a warm start for the next (what solve_fast keeps of a result), or
+    None if the SQP fails."""
+    guess = _secant_guess(problem, warm_start)
+    if guess is None:
+        guess = statics.initial_guess(problem, warm_start).ravel()
+    try:
+        with _single_threaded_blas():
+            out = SqpSolver(statics, problem, options).solve(
+                guess, warm_multipliers(statics, problem, warm_start))
+    except (FloatingPointError, np.linalg.LinAlgError, ValueError):
+        return None
+    if not out.success:
+        return None
+    step = types.SimpleNamespace(segments=problem.segments,
+                                 rotations_rad=problem.rotations_rad,
+                                 gamma=out.x.reshape(-1, 3), success=True)
+    _attach_forces(statics, problem, step, out.multipliers)
+    _remember_predecessor(step, warm_start)
+    return step
 
 
 def _remember_predecessor(result, warm_start):
