@@ -220,7 +220,9 @@ def test_adaptive_samples_keep_the_ends_and_try_the_near_misses():
     """Synthetic one-axis rows (ε = 2 mm): a holds on [-2.5, 0] and just misses at +2.5 (a
     stall 2.3 mm off) and, beyond, at -5 only by entering a branch; b holds at 0 alone and
     stalls 2.5 mm off at both ±2.5, where keeping both would span 5 mm > 2ε, so only one
-    (the nearer miss, -2.5) is taken; α misses at ±2.5 by 9 mm (not a near miss)."""
+    (the nearer miss, -2.5) is taken; α misses at ±2.5 by 9 mm, not a near miss, but with no
+    near miss on that axis both neighbours are tried (a plan that grazes a branch's mouth
+    fails on both sides of 0); a start outside the lumen is never a sample."""
     from drake_cath.planning.robust import adaptive_samples
 
     def row(axis, value, success, failure="", error=None):
@@ -234,9 +236,14 @@ def test_adaptive_samples_keep_the_ends_and_try_the_near_misses():
             row("a_mm", -2.5, True, error=1.9), row("a_mm", -5.0, False, "entered BCA", 3.0),
             row("a_mm", 2.5, False, stall, 2.3), row("b_mm", -2.5, False, stall, 2.4),
             row("b_mm", 2.5, False, stall, 2.5), row("alpha_deg", -2.5, False, stall, 9.0),
-            row("alpha_deg", 2.5, False, stall, 9.0)]
+            row("alpha_deg", 2.5, False, "entered LSA at step 3/9", 9.5)]
     assert adaptive_samples(rows, 2.0) == [[-2.5, 0.0, 0.0], [2.5, 0.0, 0.0],
-                                           [0.0, -2.5, 0.0]]
+                                           [0.0, -2.5, 0.0], [0.0, 0.0, -2.5],
+                                           [0.0, 0.0, 2.5]]
+    outside = [row("a_mm", 0.0, True, error=1.0),
+               row("a_mm", 2.5, False, "start outside lumen: ...", None),
+               row("a_mm", -2.5, False, "entered BCA", 12.0)]
+    assert adaptive_samples(outside, 2.0) == [[-2.5, 0.0, 0.0]]
 
 
 SHARED = REPO.parent / "shared" / "anatomy" / "stEVE_dualdevicenav"

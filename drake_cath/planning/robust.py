@@ -198,7 +198,10 @@ def adaptive_samples(rows, tolerance_mm: float, axes=("a_mm", "b_mm", "alpha_deg
     of the target. A point where the tools took another branch needs another route through
     the arch, which a sample set that demands it everywhere at once rarely leaves room for
     (measured on the old default arch: five samples including such points left the robust
-    search stuck 21.5 mm from the goal after 75 explored configurations).
+    search stuck 21.5 mm from the goal after 75 explored configurations). So those are
+    taken only on an axis with no near miss beside the range (a plan that grazes a branch's
+    mouth fails on both sides of 0 by entering it); samples are added one per search, and
+    one a search cannot meet is dropped.
 
     The axial shift b moves the target along the insertion while an open-loop tip stays
     where the insertion put it in the world, so the b samples (the range with them) may span
@@ -221,8 +224,11 @@ def adaptive_samples(rows, tolerance_mm: float, axes=("a_mm", "b_mm", "alpha_deg
         wanted = [v for v in (lo, hi) if abs(v) > 1e-9]
         below = [x for x in line if x[axis] < lo]
         above = [x for x in line if x[axis] > hi]
-        misses = sorted((x for x in below[-1:] + above[:1] if near_miss(x)),
-                        key=lambda x: x["tip_error_mm"])
+        neighbours = [x for x in below[-1:] + above[:1]
+                      if not x["failure"].startswith("start outside")]
+        misses = [x for x in neighbours if near_miss(x)] or neighbours
+        misses.sort(key=lambda x: x["tip_error_mm"] if x["tip_error_mm"] is not None
+                    else math.inf)
         for x in misses:
             span = max(hi, x[axis]) - min(lo, x[axis])
             if axis != "b_mm" or span <= 2 * tolerance_mm + 1e-9:
