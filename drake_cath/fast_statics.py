@@ -34,9 +34,6 @@ from scipy.linalg.lapack import dpotrf, dtrtrs
 
 from drake_cath import fast_kernels as fk
 
-# Constraints with clearance below this many segment lengths enter each QP; the others are
-# checked against the QP step afterwards and added only if the step would violate them.
-CANDIDATE_CLEARANCE = 1.0
 ARMIJO = 1e-4
 # Merit changes below this (relative) are rounding: at the solution a tiny step must not be
 # refused for them.
@@ -212,6 +209,7 @@ class SqpSolver:
         self.x_rest = problem.gamma_rest.ravel()
         self.F = problem.node_force_W
         self.radius = problem.node_radius[1:]
+        self.all_rows = np.arange(self.M)
         self._rho = 0.0  # the last ρ of the A_aᵀA_a modification that made H definite
         self.trace: list[tuple] = []  # per iteration: (f, violation, step, alpha, shift, active)
 
@@ -283,30 +281,15 @@ class SqpSolver:
         z = dtrtrs(L, pt.grad, lower=1)[0]
         if not self.has_walls:
             return -dtrtrs(L, z, lower=1, trans=1)[0], np.zeros(self.M), None, None, None
-        rows = np.flatnonzero((pt.c < CANDIDATE_CLEARANCE) | (lam0 > 0))
-        lam = np.zeros(self.M)
-        lam[rows] = np.maximum(lam0[rows], 0.0)
-        while True:
-            A = pt.jacobian(rows, self.l)
-            p, lam_rows, free, Yt, settled = fk.dual_active_set(
-                L, A, z, pt.c[rows], lam[rows], self.options.qp_tolerance,
-                self.options.qp_iterations)
-            if not settled:
-                raise FloatingPointError(
-                    "the wall QP did not settle (degenerate or infeasible contacts)")
-            lam[rows] = lam_rows
-            others = np.setdiff1d(np.arange(self.M), rows)
-            # |A_k p| ≤ √3 k (k + 1) max|p| in segment lengths: a step this short cannot
-            # reach a wall farther than CANDIDATE_CLEARANCE.
-            bound = np.sqrt(3.0) * self.M * (self.M + 1) * np.max(np.abs(p), initial=0.0)
-            if len(others) == 0 or bound < CANDIDATE_CLEARANCE:
-                break
-            # Linearised clearances of the constraints left out: add any the step violates.
-            slack = pt.c[others] + pt.jacobian(others, self.l) @ p
-            missed = others[slack < -self.options.qp_tolerance]
-            if len(missed) == 0:
-                break
-            rows = np.union1d(rows, missed)
+        # Every wall row: checking A p + c ≥ 0 costs ~40 ns a row, and only the working
+        # set's columns of L⁻¹Aᵀ are formed.
+        A = pt.jacobian(self.all_rows, self.l)
+        p, lam, free, Yt, settled = fk.dual_active_set(
+            L, A, z, pt.c, lam0, self.options.qp_tolerance, self.options.qp_iterations)
+        if not settled:
+            raise FloatingPointError(
+                "the wall QP did not settle (degenerate or infeasible contacts)")
+        rows = self.all_rows
         Y = Yt[free].T
         return p, lam, Y, rows[free], Y.T @ Y
 
