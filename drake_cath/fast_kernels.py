@@ -454,6 +454,46 @@ def add_wall_curvature(H, p, B, G, nodes, hessians, weights):
 
 
 @njit(cache=True)
+def lagrangian_hessian(gamma, l, p, R, D, Jl, B, G, coef, w, diagonal, nodes, lam_over_l,
+                       normals, d2, rho_over_l2):
+    """The upper triangle (row ≤ column) of ∇²_γ [Σ_k w'_k·p_k] + diag(diagonal) + Σ_i
+    J_kᵀ C_i J_k (k = nodes_i), with w' = w - λ/l ∇d on the walls and
+    C_i = -λ_i/l ∇²d(p_k) + ρ/l² ∇d ∇dᵀ (the ρ A_aᵀA_a of SqpSolver._factor): what the
+    Cholesky (lower, of the transpose) reads. The lower triangle holds the force part only."""
+    w = w.copy()
+    for i in range(len(nodes)):
+        for a in range(3):
+            w[nodes[i], a] -= lam_over_l[i] * normals[i, a]
+    H = force_hessian(gamma, l, p, R, D, Jl, B, coef, w)
+    for i in range(len(diagonal)):
+        H[i, i] += diagonal[i]
+    C = np.empty((3, 3))
+    T = np.empty((3, 3 * B.shape[0]))
+    Jk = np.empty((3, 3 * B.shape[0]))
+    for i in range(len(nodes)):
+        k = nodes[i]
+        n = 3 * k
+        for a in range(3):
+            for b in range(3):
+                C[a, b] = -lam_over_l[i] * d2[i, a, b] + rho_over_l2 * normals[i, a] * normals[i, b]
+        x, y, z = p[k, 0], p[k, 1], p[k, 2]
+        for s in range(k):
+            for j in range(3):
+                # G_s - [p_k]^ B_s
+                Jk[0, 3 * s + j] = G[s, 0, j] + z * B[s, 1, j] - y * B[s, 2, j]
+                Jk[1, 3 * s + j] = G[s, 1, j] - z * B[s, 0, j] + x * B[s, 2, j]
+                Jk[2, 3 * s + j] = G[s, 2, j] + y * B[s, 0, j] - x * B[s, 1, j]
+        for a in range(3):
+            for b in range(n):
+                T[a, b] = C[a, 0] * Jk[0, b] + C[a, 1] * Jk[1, b] + C[a, 2] * Jk[2, b]
+        for a in range(n):
+            j0, j1, j2 = Jk[0, a], Jk[1, a], Jk[2, a]
+            for b in range(a, n):
+                H[a, b] += j0 * T[0, b] + j1 * T[1, b] + j2 * T[2, b]
+    return H
+
+
+@njit(cache=True)
 def _bspline(t, out):
     """Uniform cubic B-spline weights and their first and second derivatives at t."""
     s = 1.0 - t

@@ -210,30 +210,21 @@ class SqpSolver:
         self.F = problem.node_force_W
         self.radius = problem.node_radius[1:]
         self.all_rows = np.arange(self.M)
+        self.force_w = -self.scale * self.F
         self._rho = 0.0  # the last ρ of the A_aᵀA_a modification that made H definite
         self.trace: list[tuple] = []  # per iteration: (f, violation, step, alpha, shift, active)
 
     # ---- the QP ------------------------------------------------------------------------
 
     def _hessian(self, pt: _Point, lam: np.ndarray, rho: float) -> np.ndarray:
-        """∇²L, plus ρ A_aᵀA_a on the active walls (see _factor)."""
-        w = -self.scale * self.F
+        """The upper triangle of ∇²L plus ρ A_aᵀA_a on the active walls (see _factor)."""
         active = np.flatnonzero(lam > 0)
-        if len(active):
-            w = w.copy()
-            w[active + 1] -= (lam[active] / self.l)[:, None] * pt.normal[active]
-        H = fk.force_hessian(pt.x.reshape(-1, 3), self.l, pt.p, pt.R, pt.D, pt.Jl, pt.B,
-                             pt.coef, w)
-        H[np.diag_indices_from(H)] += self.scale * self.Q
-        if len(active):
-            # A row k is n_kᵀJ_k/l, so ρ A_aᵀA_a joins the wall curvature J_kᵀ(·)J_k.
-            n = pt.normal[active]
-            curvature = (self.lumen.signed_distance_hessian(pt.p_W[active + 1])
-                         * (-lam[active] / self.l)[:, None, None]
-                         + (rho / self.l ** 2) * n[:, :, None] * n[:, None, :])
-            fk.add_wall_curvature(H, pt.p, pt.B, pt.G, active + 1, curvature,
-                                  np.ones(len(active)))
-        return H
+        d2 = (self.lumen.signed_distance_hessian(pt.p_W[active + 1]) if len(active) else
+              np.zeros((0, 3, 3)))
+        return fk.lagrangian_hessian(
+            pt.x.reshape(-1, 3), self.l, pt.p, pt.R, pt.D, pt.Jl, pt.B, pt.G, pt.coef,
+            self.force_w, self.scale * self.Q, active + 1, lam[active] / self.l,
+            np.ascontiguousarray(pt.normal[active]), d2, rho / self.l ** 2)
 
     def _factor(self, H, pt: _Point, lam: np.ndarray, rho: float):
         """Cholesky of H (which holds ρ A_aᵀA_a, ρ = self._rho, from _hessian), made
@@ -249,6 +240,7 @@ class SqpSolver:
         if info == 0:
             return L, rho
         tried = rho
+        H = np.triu(H) + np.triu(H, 1).T  # the full matrix, for what follows
         if len(active):
             A = pt.jacobian(active, self.l)
             AtA = A.T @ A
