@@ -505,7 +505,7 @@ def _bare_step(statics, problem, warm_start, options):
 def _remember_predecessor(result, warm_start):
     """Keeps the warm start's configuration and shape on the result (not the whole
     result: a sequence must not become a linked list), for _secant_guess."""
-    if getattr(warm_start, "gamma", None) is not None:
+    if getattr(warm_start, "gamma", None) is not None and hasattr(warm_start, "segments"):
         result.fast_predecessor = (list(warm_start.segments), list(warm_start.rotations_rad),
                                    warm_start.gamma)
 
