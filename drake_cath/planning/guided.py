@@ -65,6 +65,9 @@ FINEST_TURN_DIVISOR = 24
 # turn, but the move from 179° to 181° is a 2° move, not a 358° one. One turn either way is
 # within any robot's rotation limit we know of (ours: 1080°), which execute checks anyway.
 DESCENT_ROTATION_LIMIT_RAD = 2 * math.pi
+# Past the goal, a move must bring the tip this fraction of ε closer to count: the margin
+# gained by smaller steps is below the model's own error, and each costs a solve.
+POLISH_MIN_GAIN = 0.01
 
 
 class GuidedSearch(Planner):
@@ -185,11 +188,12 @@ class GuidedSearch(Planner):
         goal ball as these moves allow, which is margin against the anatomy's motion and
         the model's error, not only a tip that scraped in at ε."""
         reached = self.goal
-        end = self.descend(reached, stop_at_goal=False)
+        end = self.descend(reached, stop_at_goal=False,
+                           min_gain_m=POLISH_MIN_GAIN * self.task.tolerance_m)
         if end.distance_m < reached.distance_m:
             self.goal = end
 
-    def descend(self, node: Node, stop_at_goal: bool = True) -> Node:
+    def descend(self, node: Node, stop_at_goal: bool = True, min_gain_m: float = 0.0) -> Node:
         """Pattern search on the tip's distance to the target from a new best node near it:
         single-segment insertions and retractions of each actuated tool and turns of each
         pre-bent one, moving to the first child that is closer; when none is, the turn
@@ -226,7 +230,7 @@ class GuidedSearch(Planner):
                     continue
                 self._push(child, min(self.heuristic(child),
                                       self._priority.get(current.index, math.inf)))
-                if child.distance_m < current.distance_m:
+                if child.distance_m < current.distance_m - min_gain_m:
                     better = child
                     break
             if better is None:
