@@ -452,10 +452,12 @@ def _solve_cold_by_insertion(statics, problem, start_time, options):
         return None
     segments, rotations = list(problem.segments), list(problem.rotations_rad)
     lumen = CompiledSmoothLumen.wrap(statics.lumen)
-    start = None
+    start, problems = None, {0: problem}
     for retraction in range(max(segments)):
-        shorter = [max(1, m - retraction) for m in segments]
-        rest = problem if retraction == 0 else statics.problem(shorter, rotations)
+        if retraction not in problems:
+            problems[retraction] = statics.problem(
+                [max(1, m - retraction) for m in segments], rotations)
+        rest = problems[retraction]
         p = fk.chain(rest.gamma_rest, statics.l, statics.R_WB)[0]
         d, _ = lumen.signed_distance(p[1:] + statics.p_WB)
         if np.all(d >= rest.node_radius[1:]):
@@ -465,13 +467,13 @@ def _solve_cold_by_insertion(statics, problem, start_time, options):
         return None  # already inside, or no depth is
     result = None
     for retraction in range(start, -1, -1):
-        shorter = [max(1, m - retraction) for m in segments]
-        sub = problem if retraction == 0 else statics.problem(shorter, rotations)
         # The steps on the way are bare SQP solves (checked only by its own feasibility,
-        # ~1e-12 m); the last one, and any the SQP cannot make, go through solve_fast.
-        step = _bare_step(statics, sub, result, options) if retraction else None
+        # ~1e-12 m); the last, and any the SQP cannot make, go through solve_fast.
+        step = _bare_step(statics, problems[retraction], result, options) if retraction \
+            else None
         if step is None:
-            step = solve_fast(statics, sub, result, time.perf_counter(), options)
+            step = solve_fast(statics, problems[retraction], result, time.perf_counter(),
+                              options)
             if not step.success:
                 return None
         result = step
