@@ -184,9 +184,9 @@ class GuidedSearch(Planner):
 
     def polish(self):
         """Once the goal is reached, the descent goes on from the goal node until no move
-        brings the tip closer (within the budgets): the plan then ends as deep inside the
-        goal ball as these moves allow, which is margin against the anatomy's motion and
-        the model's error, not only a tip that scraped in at ε."""
+        brings the tip POLISH_MIN_GAIN·ε closer (within the budgets): the plan then ends as
+        deep inside the goal ball as these moves allow, which is margin against the
+        anatomy's motion and the model's error, not only a tip that scraped in at ε."""
         reached = self.goal
         end = self.descend(reached, stop_at_goal=False,
                            min_gain_m=POLISH_MIN_GAIN * self.task.tolerance_m)
