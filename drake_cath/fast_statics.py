@@ -10,12 +10,13 @@ Each iteration at γ with wall multipliers λ (cost scaled by 1/max Q, as the pr
 (the chain-kinematics curvature by the O(M²) suffix-sum recursion of fast_kernels; without
 it Gauss-Newton stalls, because the wall forces are large). The QP
 min ½pᵀHp + gᵀp s.t. A p + c ≥ 0 is solved in its dual, min ½λᵀ(A H⁻¹Aᵀ)λ - (A H⁻¹g - c)ᵀλ
-over λ ≥ 0: one Cholesky H = LLᵀ, one triangular solve Y = L⁻¹Aᵀ over the constraints near
-the wall, and a primal active-set method on the bounds, warm-started from the previous
-multipliers. An ℓ1 merit line search with a second-order correction globalises it. Where H
-is indefinite, ρ A_aᵀA_a on the active walls (or, failing that, flipped negative
-eigenvalues) makes it definite; see SqpSolver._factor. The chain, Jacobians, Hessian and the
-anatomy's smooth field (CompiledSmoothLumen) run as numba kernels, BLAS single-threaded.
+over λ ≥ 0: one Cholesky H = LLᵀ and a primal active-set method on the bounds, warm-started
+from the previous multipliers, that forms Y = L⁻¹Aᵀ only for its working set (fast_qp). An
+ℓ1 merit line search with a second-order correction globalises it. Where H is indefinite,
+ρ A_aᵀA_a on the active walls (or, failing that, flipped negative eigenvalues) makes it
+definite; see SqpSolver._factor. A move that repeats the warm start's own move starts from
+the secant of the last two shapes (_secant_guess). The chain, Jacobians, Hessian, QP and the
+anatomy's smooth field (fast_field.CompiledSmoothLumen) run compiled, BLAS single-threaded.
 
 A failed fast solve (iteration limit, line-search or QP breakdown) falls back to SNOPT on the
 MathematicalProgram; the result says so ("fast->snopt"). A base outside the lumen by more
@@ -25,7 +26,6 @@ than a segment length is refused outright: no shape can satisfy the wall there.
 import dataclasses
 import time
 import types
-import weakref
 from typing import Optional
 
 import numpy as np
@@ -33,6 +33,8 @@ from pydrake.solvers import SnoptSolver
 from scipy.linalg.lapack import dpotrf, dtrtrs
 
 from drake_cath import fast_kernels as fk
+from drake_cath import fast_qp
+from drake_cath.fast_field import CompiledSmoothLumen
 
 ARMIJO = 1e-4
 # Merit changes below this (relative) are rounding: at the solution a tiny step must not be
@@ -80,85 +82,6 @@ def _single_threaded_blas():
         from threadpoolctl import ThreadpoolController
         _CONTROLLER = ThreadpoolController()
     return _CONTROLLER.limit(limits=1, user_api="blas")
-
-
-class CompiledSmoothLumen:
-    """The anatomy's smooth lumen (anatomy.SmoothLumen over sdf.SmoothSignedDistance,
-    including its optional fine correction level), evaluated by the compiled tricubic
-    kernel: the same B-splines and the same numbers as the numpy evaluation, several times
-    cheaper for the few dozen points of one chain. `wrap` checks that on probe points once
-    per field and otherwise keeps the lumen's own evaluation."""
-
-    def __init__(self, lumen):
-        self.lumen = lumen
-        self.field = field = lumen.field
-        self.R_WA, self.p_WA = lumen.R_WA, lumen.p_WA
-        self.coeffs = field.coeffs.reshape(-1)
-        self.size = field.brick + 3
-
-    @classmethod
-    def wrap(cls, lumen):
-        field = getattr(lumen, "field", None)
-        needed = ("coeffs", "brick_index", "num_bricks", "origin", "h", "brick", "fine_ratio",
-                  "fine_flat", "fine_size", "h_fine", "_conservative")
-        if field is None or not hasattr(lumen, "R_WA") or not all(
-                hasattr(field, name) for name in needed):
-            return lumen
-        verified = _VERIFIED.get(field)
-        compiled = cls(lumen)
-        if verified is None:
-            verified = _VERIFIED[field] = compiled._agrees_on_probes()
-        return compiled if verified else lumen
-
-    def _agrees_on_probes(self) -> bool:
-        f = self.field
-        rng = np.random.default_rng(0)
-        p_A = f.origin + rng.uniform(0, 1, (20000, 3)) * (f.box_hi - f.origin)
-        covered = f.covers(p_A)
-        refined = np.zeros(len(p_A), bool)
-        refined[covered] = f.refined(p_A[covered])
-        # The band, its finely corrected tiles and the fallback beyond, all probed.
-        p_A = np.vstack([p_A[refined][:300], p_A[covered & ~refined][:300], p_A[~covered][:100]])
-        p_W = p_A @ self.R_WA.T + self.p_WA
-        try:
-            d, g = self.lumen.signed_distance(p_W)
-            d_c, g_c = self.signed_distance(p_W)
-            H = self.lumen.signed_distance_hessian(p_W)
-            H_c = self.signed_distance_hessian(p_W)
-        except (AttributeError, TypeError, ValueError, IndexError):
-            return False
-        scale = max(1.0, float(np.max(np.abs(H))))
-        return bool(np.allclose(d_c, d, rtol=0, atol=1e-13) and
-                    np.allclose(g_c, g, rtol=0, atol=1e-10) and
-                    np.allclose(H_c, H, rtol=0, atol=1e-9 * scale))
-
-    def _evaluate(self, p_W, want_hessian):
-        f = self.field
-        p_W = np.ascontiguousarray(np.atleast_2d(p_W), float)
-        fine = getattr(f, "fine", None)
-        if fine is not None and f.fine_ratio > 1:
-            tiles = (fine.ratio, fine.tile, fine.tile_index, f.fine_flat, f.fine_size, f.h_fine)
-        else:
-            tiles = (1, 1, _NO_TILES, f.coeffs.reshape(-1)[:0], 5, 1.0)
-        d, g, H, in_band = fk.smooth_field(
-            p_W, self.R_WA, self.p_WA, f.origin, f.h, f.brick, f.num_bricks, f.brick_index,
-            self.coeffs, self.size, *tiles, want_hessian)
-        if not in_band.all():
-            out = ~in_band
-            d[out], g_A = f._conservative((p_W[out] - self.p_WA) @ self.R_WA)
-            g[out] = g_A @ self.R_WA.T
-        return d, g, H
-
-    def signed_distance(self, p_W):
-        d, g, _ = self._evaluate(p_W, False)
-        return d, g
-
-    def signed_distance_hessian(self, p_W):
-        return self._evaluate(p_W, True)[2]
-
-
-_NO_TILES = np.full((0, 1, 1, 1), -1, np.int32)
-_VERIFIED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
 class _Point:
@@ -276,7 +199,7 @@ class SqpSolver:
         # Every wall row: checking A p + c ≥ 0 costs ~40 ns a row, and only the working
         # set's columns of L⁻¹Aᵀ are formed.
         A = pt.jacobian(self.all_rows, self.l)
-        p, lam, free, Yt, settled = fk.dual_active_set(
+        p, lam, free, Yt, settled = fast_qp.dual_active_set(
             L, A, z, pt.c, lam0, self.options.qp_tolerance, self.options.qp_iterations)
         if not settled:
             raise FloatingPointError(
