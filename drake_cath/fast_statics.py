@@ -440,8 +440,9 @@ def _secant_guess(problem, warm_start) -> Optional[np.ndarray]:
     rotation; one segment or none at a time) continues it: γ = γ₁ + (γ₁ - γ₀), per segment
     index counted from the base, the new tip segments copying the last corrected one.
     Along an insertion this predicts the shape of the wire's proximal part, which follows
-    the wall, to second order (arch M = 80: 4 SQP iterations a step instead of 5-6); the
-    pre-bent tip still needs the first iteration's step. None otherwise."""
+    the wall, with an error second order in the step (arch M = 80: 4 SQP iterations a step
+    instead of 5-6); the pre-bent tip's transition, which moves one segment per step,
+    still needs the first iteration's step. None otherwise."""
     before = getattr(warm_start, "fast_predecessor", None)
     if before is None or getattr(warm_start, "gamma", None) is None:
         return None
