@@ -14,9 +14,12 @@ over λ ≥ 0: one Cholesky H = LLᵀ and a primal active-set method on the boun
 from the previous multipliers, that forms Y = L⁻¹Aᵀ only for its working set (fast_qp). An
 ℓ1 merit line search with a second-order correction globalises it. Where H is indefinite,
 ρ A_aᵀA_a on the active walls (or, failing that, flipped negative eigenvalues) makes it
-definite; see SqpSolver._factor. A move that repeats the warm start's own move starts from
-the secant of the last two shapes (_secant_guess). The chain, Jacobians, Hessian, QP and the
-anatomy's smooth field (fast_field.CompiledSmoothLumen) run compiled, BLAS single-threaded.
+definite; see SqpSolver._factor. Every solve starts where SNOPT's does, from the previous
+shape (statics.initial_guess): a secant predictor from the last two shapes saved an SQP
+iteration per insertion step, but where the wire leaves the catheter beside the LSA it led
+the SQP to another equilibrium than SNOPT's from the same warm start (11 mm apart on the
+default arch's plan), and the plans must replay with the reference solver. The chain,
+Jacobians, Hessian, QP and the anatomy's smooth field (fast_field.CompiledSmoothLumen) run compiled, BLAS single-threaded.
 
 A failed fast solve (iteration limit, line-search or QP breakdown) falls back to SNOPT on the
 MathematicalProgram; the result says so ("fast->snopt"). A base outside the lumen by more
@@ -54,7 +57,7 @@ class FastOptions:
     # ... after one no longer than this: a long first step that fixed one segment's
     # bending (the pre-bent tip's transition after an insertion) can shrink the next far
     # faster than the quadratic rate, and the rate it suggests is then too optimistic
-    # (torus M = 40 from a secant guess: 0.098, 4.9e-6 rad and stopped, energy 8e-9 off).
+    # (measured on a torus M = 40 insertion: 0.098, 4.9e-6 rad and stopped, energy 8e-9 off).
     quadratic_previous_limit_rad: float = 1e-3
     converged_violation: float = 1e-9  # Σ wall violation, in segment lengths (~1e-12 m)
     max_step_rad: float = 0.5  # per component; longer QP steps are shortened
@@ -319,9 +322,7 @@ def solve_fast(statics, problem, warm_start, start_time: float,
                options: Optional[FastOptions] = None):
     """SQP on the statics problem; SNOPT on the MathematicalProgram if it fails."""
     from drake_cath.statics import _status_text
-    guess = _secant_guess(problem, warm_start)
-    if guess is None:
-        guess = statics.initial_guess(problem, warm_start).ravel()
+    guess = statics.initial_guess(problem, warm_start).ravel()
     refusal = _refusal(statics, problem)
     if refusal is not None:
         return statics.make_result(problem, guess, False, refusal,
@@ -341,7 +342,6 @@ def solve_fast(statics, problem, warm_start, start_time: float,
                                      time.perf_counter() - start_time, solver="fast")
         if result.success:
             _attach_forces(statics, problem, result, out.multipliers)
-            _remember_predecessor(result, warm_start)
             return result
         reason = result.status
     else:
@@ -408,9 +408,7 @@ def _solve_cold_by_insertion(statics, problem, start_time, options):
 def _bare_step(statics, problem, warm_start, options):
     """One SQP solve as a warm start for the next (what solve_fast keeps of a result), or
     None if the SQP fails."""
-    guess = _secant_guess(problem, warm_start)
-    if guess is None:
-        guess = statics.initial_guess(problem, warm_start).ravel()
+    guess = statics.initial_guess(problem, warm_start).ravel()
     try:
         with _single_threaded_blas():
             out = SqpSolver(statics, problem, options).solve(
@@ -423,45 +421,7 @@ def _bare_step(statics, problem, warm_start, options):
                                  rotations_rad=problem.rotations_rad,
                                  gamma=out.x.reshape(-1, 3), success=True)
     _attach_forces(statics, problem, step, out.multipliers)
-    _remember_predecessor(step, warm_start)
     return step
-
-
-def _remember_predecessor(result, warm_start):
-    """Keeps the warm start's configuration and shape on the result (not the whole
-    result: a sequence must not become a linked list), for _secant_guess."""
-    if getattr(warm_start, "gamma", None) is not None and hasattr(warm_start, "segments"):
-        result.fast_predecessor = (list(warm_start.segments), list(warm_start.rotations_rad),
-                                   warm_start.gamma)
-
-
-def _secant_guess(problem, warm_start) -> Optional[np.ndarray]:
-    """A move that repeats the warm start's own move (the same segments inserted, the same
-    rotation; one segment or none at a time) continues it: γ = γ₁ + (γ₁ - γ₀), per segment
-    index counted from the base, the new tip segments copying the last corrected one.
-    Along an insertion this predicts the shape of the wire's proximal part, which follows
-    the wall, with an error second order in the step (arch M = 80: 4 SQP iterations a step
-    instead of 5-6); the pre-bent tip's transition, which moves one segment per step,
-    still needs the first iteration's step. None otherwise."""
-    before = getattr(warm_start, "fast_predecessor", None)
-    if before is None or getattr(warm_start, "gamma", None) is None:
-        return None
-    segments_a, rotations_a, a = before
-    b = warm_start.gamma
-    step_before = np.subtract(warm_start.segments, segments_a)
-    step_now = np.subtract(problem.segments, warm_start.segments)
-    turn_before = np.subtract(warm_start.rotations_rad, rotations_a)
-    turn_now = np.subtract(problem.rotations_rad, warm_start.rotations_rad)
-    grown, M = len(b) - len(a), problem.num_segments
-    if (not np.array_equal(step_before, step_now) or
-            not np.allclose(turn_before, turn_now, rtol=0, atol=1e-12) or
-            M - len(b) != grown or grown not in (0, 1)):
-        return None
-    guess = np.empty((M, 3))
-    n = len(a)
-    guess[:n] = 2.0 * b[:n] - a
-    guess[n:] = guess[n - 1]
-    return guess.ravel()
 
 
 def _fallback_options(statics, options: Optional[FastOptions]):

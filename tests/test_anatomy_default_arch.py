@@ -87,3 +87,26 @@ def test_guidewire_inserted_60_mm_rests_on_the_arch_wall(arch):
     reference = snopt.solve([result.segments[0]], [0.0], warm_start=previous)
     assert reference.success, reference.status
     assert np.max(np.abs(reference.p_W - result.p_W)) <= 1e-3 * MM
+
+
+def test_fast_and_snopt_moves_agree_where_the_wire_leaves_the_catheter(arch):
+    """The default scenario's opening moves: wire and angled catheter pushed together
+    3 segments at a time from V(0) = 10 segments each to 43, then the wire alone 3 more, where
+    it leaves the catheter next to the LSA's mouth. Two equilibria are close there (a secant
+    predictor once led the fast path to one 11 mm from SNOPT's); from the same warm starts
+    both solvers must find the same shapes at every move."""
+    from drake_cath.planning import run
+    from drake_cath.scenario import build_statics, load_scenario
+    scenario = load_scenario(YAML.parents[1] / "scenarios" / "lcca_default.yaml")
+    tools = scenario.tool_specs()
+    m0 = scenario.initial_segments()[0]
+    moves = [[m, m] for m in range(m0, 44, 3)] + [[46, 43]]
+    tips = {}
+    for solver in ("fast", "snopt"):
+        statics = build_statics(run.with_overrides(scenario, solver=solver), arch, tools)
+        previous, tips[solver] = None, []
+        for segments in moves:
+            previous = statics.move(previous, segments, [0.0, 0.0])
+            assert previous.success, (solver, segments, previous.status)
+            tips[solver].append(previous.p_tip_W)
+    assert np.max(np.linalg.norm(np.subtract(tips["fast"], tips["snopt"]), axis=1)) <= 1e-3 * MM
