@@ -22,6 +22,8 @@ beyond node t+1 rigidly, so only the world-fixed forces turn relative to frame s
 import numpy as np
 from numba import njit
 
+from drake_cath.fast_field import _mm  # 3x3 product, shared with the field's kernels
+
 # Below θ² = 4 the coefficients come from their power series in t = θ² (16 terms: error
 # < 1e-22), above it from the closed forms, which lose digits only at small θ.
 _SERIES_BELOW = 4.0
@@ -203,15 +205,6 @@ def constraint_jacobian(p, B, G, nodes, normals, scale):
                                            + G[s, 2, j] * n[2] + B[s, 0, j] * mu[0]
                                            + B[s, 1, j] * mu[1] + B[s, 2, j] * mu[2])
     return A
-
-
-@njit(cache=True)
-def _mm(A, B):
-    C = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            C[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
-    return C
 
 
 @njit(cache=True)
