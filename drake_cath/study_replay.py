@@ -60,11 +60,6 @@ def perturbed_anatomy(nominal, X_AAp):
     return view
 
 
-def plan_controls_rad(plan: Plan):
-    return ([list(s.segments) for s in plan.steps],
-            [[math.radians(t) for t in s.rotation_deg] for s in plan.steps])
-
-
 def check_plan_matches(plan: Plan, plan_path, anatomy, statics, scenario) -> None:
     """Refuses a plan made for another anatomy, introducer, tool set or segment length."""
     sha = plan.anatomy.get("sha256")
@@ -103,7 +98,8 @@ class ReplayWorld:
     @classmethod
     def load(cls, scenario_path, plan_path, frame: Optional[PerturbationFrame] = None,
              solver: Optional[str] = None) -> "ReplayWorld":
-        from drake_cath.planning.run import load_scenario_anatomy, with_overrides
+        from drake_cath.planning.run import (load_scenario_anatomy, plan_controls,
+                                             with_overrides)
         from drake_cath.scenario import build_statics, load_scenario
         scenario = load_scenario(scenario_path)
         if solver is not None:
@@ -115,7 +111,7 @@ class ReplayWorld:
         check_plan_matches(plan, plan_path, anatomy, statics, scenario)
         anatomy.lumen  # build (or load) the smooth field once per worker
         coronal = CoronalFrame.from_spec(frame or PerturbationFrame(), anatomy.landmarks_A())
-        segments, rotations = plan_controls_rad(plan)
+        segments, rotations = plan_controls(plan)
         return cls(scenario, plan, anatomy, tools, coronal, segments, rotations)
 
     def landmarks_W(self, anatomy) -> dict:

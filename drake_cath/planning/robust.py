@@ -296,8 +296,7 @@ def plan_robust(scenario_path, spec, out_path, *, solver=None, nominal_plan=None
     seed_path = None
     if nominal_plan is not None:
         from drake_cath.planning.plan_file import read_plan
-        from drake_cath.study_replay import plan_controls_rad
-        seed_path = plan_controls_rad(read_plan(nominal_plan))
+        seed_path = planning_run.plan_controls(read_plan(nominal_plan))
 
     def search(subset):
         if p.mode == "paper":
