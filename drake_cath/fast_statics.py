@@ -19,7 +19,8 @@ shape (statics.initial_guess): a secant predictor from the last two shapes saved
 iteration per insertion step, but where the wire leaves the catheter beside the LSA it led
 the SQP to another equilibrium than SNOPT's from the same warm start (11 mm apart on the
 default arch's plan), and the plans must replay with the reference solver. The chain,
-Jacobians, Hessian, QP and the anatomy's smooth field (fast_field.CompiledSmoothLumen) run compiled, BLAS single-threaded.
+Jacobians, Hessian, QP and the anatomy's smooth field (fast_field.CompiledSmoothLumen) run
+compiled, BLAS single-threaded.
 
 A failed fast solve (iteration limit, line-search or QP breakdown) falls back to SNOPT on the
 MathematicalProgram; the result says so ("fast->snopt"). A base outside the lumen by more
@@ -273,7 +274,7 @@ class SqpSolver:
     def _second_order_correction(self, pt, p, trial, L, Y, rows, Gd, lam_qp):
         """Step back onto the active constraints' curved surfaces: p + p̂ with
         p̂ = -H⁻¹A_aᵀ (A_a H⁻¹A_aᵀ)⁻¹ c_a(x + p) (the Maratos effect near the solution)."""
-        active = np.flatnonzero(lam_qp[rows] > 0) if rows is not None else []
+        active = np.flatnonzero(lam_qp[rows] > 0)
         if len(active) == 0:
             return None
         Ga = Gd[np.ix_(active, active)]
@@ -331,12 +332,7 @@ def solve_fast(statics, problem, warm_start, start_time: float,
         inserted = _solve_cold_by_insertion(statics, problem, start_time, options)
         if inserted is not None:
             return inserted
-    try:
-        with _single_threaded_blas():
-            out = SqpSolver(statics, problem, options).solve(
-                guess, warm_multipliers(statics, problem, warm_start))
-    except (FloatingPointError, np.linalg.LinAlgError, ValueError) as e:
-        out = FastOutcome(guess, np.zeros(problem.num_segments), False, str(e), 0)
+    out = _run_sqp(statics, problem, guess, warm_start, options)
     if out.success:
         result = statics.make_result(problem, out.x, True, f"fast: {out.status}",
                                      time.perf_counter() - start_time, solver="fast")
@@ -361,6 +357,17 @@ def solve_fast(statics, problem, warm_start, start_time: float,
         except (StopIteration, RuntimeError):
             pass
     return result
+
+
+def _run_sqp(statics, problem, guess, warm_start, options) -> FastOutcome:
+    """The SQP from `guess`, with the warm start's multipliers; a numerical breakdown is a
+    failed outcome that says why."""
+    try:
+        with _single_threaded_blas():
+            return SqpSolver(statics, problem, options).solve(
+                guess, warm_multipliers(statics, problem, warm_start))
+    except (FloatingPointError, np.linalg.LinAlgError, ValueError) as e:
+        return FastOutcome(guess, np.zeros(problem.num_segments), False, str(e), 0)
 
 
 def _solve_cold_by_insertion(statics, problem, start_time, options):
@@ -408,13 +415,8 @@ def _solve_cold_by_insertion(statics, problem, start_time, options):
 def _bare_step(statics, problem, warm_start, options):
     """One SQP solve as a warm start for the next (what solve_fast keeps of a result), or
     None if the SQP fails."""
-    guess = statics.initial_guess(problem, warm_start).ravel()
-    try:
-        with _single_threaded_blas():
-            out = SqpSolver(statics, problem, options).solve(
-                guess, warm_multipliers(statics, problem, warm_start))
-    except (FloatingPointError, np.linalg.LinAlgError, ValueError):
-        return None
+    out = _run_sqp(statics, problem, statics.initial_guess(problem, warm_start).ravel(),
+                   warm_start, options)
     if not out.success:
         return None
     step = types.SimpleNamespace(segments=problem.segments,
