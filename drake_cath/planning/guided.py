@@ -103,7 +103,7 @@ class GuidedSearch(Planner):
         moves = []
         # Near the goal the tip may pass beside the ball, where the chord inside it is
         # shorter than ΔM·l: there single-segment moves come first.
-        near = node.distance_m < 2 * self.task.tolerance_m + space.step_segments * self.statics.l
+        near = self.is_near(node)
         inner = actuated[0]
         if near and space.step_segments > 1:  # the innermost tip is the one to place
             moves.append((_shifted(segments, inner, +1), rotations, False))
