@@ -295,3 +295,22 @@ def test_robust_cli_widens_the_axial_range(straight_up, tmp_path):
     assert nominal["robust"]["tolerance_ranges"] == robust["tolerance_ranges"]
     assert robust["robust_planning"]["samples"] == ["(a=0 mm, b=2 mm, α=0°)"]
     assert robust["nominal_replay"]["reproduces_plan"]
+
+
+def test_robust_mode_without_samples_is_refused(straight_up, tmp_path):
+    """No robust.samples and no nominal study whose neighbours could serve: refused with a
+    message naming the fix, before any planning."""
+    from drake_cath.errors import PlanningError
+    from drake_cath.planning.robust import adaptive_samples, plan_robust
+    with pytest.raises(PlanningError, match="give robust.samples in the grid spec"):
+        plan_robust(straight_up.scenario, GridSpec(), tmp_path / "robust.json")
+    # A nominal study that failed at 0 on every axis leaves no range to widen either.
+    failed = []
+    for axis in ("a_mm", "b_mm", "alpha_deg"):
+        for value in (-2.5, 0.0, 2.5):
+            row = {"a_mm": 0.0, "b_mm": 0.0, "alpha_deg": 0.0, "success": False,
+                   "failure": "entered LSA at step 3/9", "tip_error_mm": 20.0}
+            row[axis] = value
+            failed.append(row)
+    assert adaptive_samples(failed, 2.0) == []
+    assert not (tmp_path / "robust.json").exists()
