@@ -2,26 +2,26 @@
 compiled, with its triangular solves by the BLAS scipy ships (dtrsv, through
 scipy.linalg.cython_blas, callable from numba)."""
 
-import ctypes
-
+import llvmlite.binding as llvm
 import numpy as np
-from numba import njit
-
-
-def _blas(name, arguments):
-    from numba.extending import get_cython_function_address
-    address = get_cython_function_address("scipy.linalg.cython_blas", name)
-    return ctypes.CFUNCTYPE(None, *([ctypes.c_void_p] * arguments))(address)
-
+from numba import njit, types
+from numba.extending import get_cython_function_address
 
 # BLAS dtrsv (triangular solve, one right-hand side) from scipy's own BLAS, callable in
-# numba: a loop there is ~4x slower on these 240-vectors.
-_dtrsv = _blas("dtrsv", 8)
+# numba: a loop there is ~4x slower on these 240-vectors. It is bound by symbol name, not
+# as a ctypes pointer, so that the kernels can be cached (a ctypes address cannot; compiling
+# them cost ~6 s at every start of a plan).
+llvm.add_symbol("drake_cath_dtrsv",
+                get_cython_function_address("scipy.linalg.cython_blas", "dtrsv"))
+_chars, _ints, _doubles = (types.CPointer(t) for t in (types.uint8, types.int32,
+                                                       types.float64))
+_dtrsv = types.ExternalFunction("drake_cath_dtrsv", types.void(
+    _chars, _chars, _chars, _ints, _doubles, _ints, _doubles, _ints))
 _LOWER, _NO_TRANSPOSE, _TRANSPOSE, _NON_UNIT = (np.frombuffer(c, np.uint8).copy()
                                                 for c in (b"L", b"N", b"T", b"N"))
 
 
-@njit
+@njit(cache=True)
 def _triangular_solve(L, y, transpose):
     """y ← L⁻¹y (or L⁻ᵀy) in place, L lower triangular and column-major."""
     n = np.array([L.shape[0]], np.int32)
@@ -30,21 +30,21 @@ def _triangular_solve(L, y, transpose):
            _NON_UNIT.ctypes, n.ctypes, L.ctypes, n.ctypes, y.ctypes, one.ctypes)
 
 
-@njit
+@njit(cache=True)
 def _forward(L, b, y):
     """y = L⁻¹ b."""
     y[:] = b
     _triangular_solve(L, y, False)
 
 
-@njit
+@njit(cache=True)
 def _backward(L, r, p):
     """p = L⁻ᵀ r."""
     p[:] = r
     _triangular_solve(L, p, True)
 
 
-@njit
+@njit(cache=True)
 def dual_active_set(L, A, z, c, lam0, tolerance, max_iterations):
     """The dual of min ½pᵀHp + gᵀp s.t. A p + c ≥ 0 (H = LLᵀ, z = L⁻¹g): min ½λᵀGλ - hᵀλ
     over λ ≥ 0, G = YᵀY, Y = L⁻¹Aᵀ, h = Yᵀz - c, by a primal active-set method from
