@@ -184,9 +184,31 @@ class CompiledSmoothLumen:
         self.R_WA, self.p_WA = lumen.R_WA, lumen.p_WA
         self.coeffs = field.coeffs.reshape(-1)
         self.size = field.brick + 3
+        fine = getattr(field, "fine", None)
+        if fine is not None and field.fine_ratio > 1:
+            self._tiles = (fine.ratio, fine.tile, fine.tile_index, field.fine_flat,
+                           field.fine_size, field.h_fine)
+        else:
+            self._tiles = (1, 1, _NO_TILES, self.coeffs[:0], 5, 1.0)
+        self._grid = (field.origin, field.h, field.brick, field.num_bricks, field.brick_index)
 
     @classmethod
     def wrap(cls, lumen):
+        """The compiled evaluation of `lumen`, or `lumen` itself when it is not a smooth
+        anatomy field or the compiled kernel disagrees with it; one wrapper per lumen."""
+        try:
+            return _WRAPPED[lumen]
+        except (KeyError, TypeError):
+            pass
+        wrapped = cls._wrap(lumen)
+        try:
+            _WRAPPED[lumen] = wrapped
+        except TypeError:  # not weakly referenceable: wrapped again next time
+            pass
+        return wrapped
+
+    @classmethod
+    def _wrap(cls, lumen):
         field = getattr(lumen, "field", None)
         needed = ("coeffs", "brick_index", "num_bricks", "origin", "h", "brick", "fine_ratio",
                   "fine_flat", "fine_size", "h_fine", "_conservative")
@@ -197,6 +219,8 @@ class CompiledSmoothLumen:
         compiled = cls(lumen)
         if verified is None:
             verified = _VERIFIED[field] = compiled._agrees_on_probes()
+        # The wrapper must not hold its key (the lumen) alive in _WRAPPED.
+        compiled.lumen = None
         return compiled if verified else lumen
 
     def _agrees_on_probes(self) -> bool:
@@ -222,19 +246,12 @@ class CompiledSmoothLumen:
                     np.allclose(H_c, H, rtol=0, atol=1e-9 * scale))
 
     def _evaluate(self, p_W, want_hessian):
-        f = self.field
         p_W = np.ascontiguousarray(np.atleast_2d(p_W), float)
-        fine = getattr(f, "fine", None)
-        if fine is not None and f.fine_ratio > 1:
-            tiles = (fine.ratio, fine.tile, fine.tile_index, f.fine_flat, f.fine_size, f.h_fine)
-        else:
-            tiles = (1, 1, _NO_TILES, f.coeffs.reshape(-1)[:0], 5, 1.0)
-        d, g, H, in_band = smooth_field(
-            p_W, self.R_WA, self.p_WA, f.origin, f.h, f.brick, f.num_bricks, f.brick_index,
-            self.coeffs, self.size, *tiles, want_hessian)
+        d, g, H, in_band = smooth_field(p_W, self.R_WA, self.p_WA, *self._grid, self.coeffs,
+                                        self.size, *self._tiles, want_hessian)
         if not in_band.all():
             out = ~in_band
-            d[out], g_A = f._conservative((p_W[out] - self.p_WA) @ self.R_WA)
+            d[out], g_A = self.field._conservative((p_W[out] - self.p_WA) @ self.R_WA)
             g[out] = g_A @ self.R_WA.T
         return d, g, H
 
@@ -248,3 +265,4 @@ class CompiledSmoothLumen:
 
 _NO_TILES = np.full((0, 1, 1, 1), -1, np.int32)
 _VERIFIED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_WRAPPED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()

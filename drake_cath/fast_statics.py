@@ -308,6 +308,28 @@ def warm_multipliers(statics, problem, warm_start) -> Optional[np.ndarray]:
     return lam * statics.l / np.max(problem.Q)
 
 
+_KERNELS_LOADED = False
+
+
+def load_kernels(statics) -> None:
+    """Loads the compiled kernels from numba's on-disk cache and checks the compiled field
+    against the lumen's own (CompiledSmoothLumen.wrap), by one SQP solve of one segment: a
+    one-time cost per process (~0.5 s) that TelescopingStatics(solver="fast") pays when it
+    is built rather than the first solve of a plan."""
+    global _KERNELS_LOADED
+    CompiledSmoothLumen.wrap(statics.lumen)
+    if _KERNELS_LOADED:
+        return
+    n = len(statics.tools)
+    problem = statics.problem([1] * n, [0.0] * n)
+    try:
+        with _single_threaded_blas():
+            SqpSolver(statics, problem).solve(problem.gamma_rest.ravel())
+    except (FloatingPointError, np.linalg.LinAlgError, ValueError):
+        pass  # loading, not solving, is the point
+    _KERNELS_LOADED = True
+
+
 def _refusal(statics, problem) -> Optional[str]:
     if not statics.has_walls:
         return None

@@ -102,6 +102,9 @@ class TelescopingStatics:
         self.solver_name = solver
         # "fast" is drake_cath.fast_statics, with SNOPT as its fallback.
         self._solver = IpoptSolver() if solver == "ipopt" else SnoptSolver()
+        if solver == "fast":
+            from drake_cath.fast_statics import load_kernels
+            load_kernels(self)
 
     # ---- the model ---------------------------------------------------------------------
 
