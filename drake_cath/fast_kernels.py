@@ -397,5 +397,61 @@ def lagrangian_hessian(gamma, l, p, R, D, Jl, B, G, coef, w, diagonal, nodes, la
     return H
 
 
+# kinematics' Taylor coefficients in t = θ² (below t = 1e-2), for chain_poses.
+_POSE_SERIES_BELOW = 1e-2
+_SINC = np.array([1.0, -1 / 6, 1 / 120, -1 / 5040, 1 / 362880])
+_A = np.array([1 / 2, -1 / 24, 1 / 720, -1 / 40320, 1 / 3628800])
+_B = np.array([1 / 6, -1 / 120, 1 / 5040, -1 / 362880, 1 / 39916800])
+
+
+@njit(cache=True)
+def _horner(c, t):
+    value = 0.0
+    for i in range(len(c) - 1, -1, -1):
+        value = value * t + c[i]
+    return value
+
+
+@njit(cache=True)
+def chain_poses(gamma, l, p_WB, R_WB):
+    """Node positions and frames in the world, computed as kinematics.ChainState computes
+    them (its Taylor series below θ² = 1e-2 and closed forms above, Rodrigues' formula, the
+    chord c = e3 + a (γ × e3) + b (γ_z γ - θ² e3), accumulated from p_WB), not by `chain`:
+    the independent re-evaluation with which statics.make_result checks a fast solve."""
+    M = gamma.shape[0]
+    p = np.empty((M + 1, 3))
+    R = np.empty((M + 1, 3, 3))
+    E = np.empty((3, 3))
+    c = np.empty(3)
+    p[0] = p_WB
+    R[0] = R_WB
+    for s in range(M):
+        wx, wy, wz = gamma[s, 0], gamma[s, 1], gamma[s, 2]
+        t = wx * wx + wy * wy + wz * wz
+        if t < _POSE_SERIES_BELOW:
+            sinc, a, b = _horner(_SINC, t), _horner(_A, t), _horner(_B, t)
+        else:
+            theta = np.sqrt(t)
+            sn, cs = np.sin(theta), np.cos(theta)
+            sinc, a, b = sn / theta, (1 - cs) / t, (theta - sn) / (t * theta)
+        # exp([γ]^) = I + sinc [γ]^ + a [γ]^², [γ]^² = γγᵀ - t I
+        W = ((0.0, -wz, wy), (wz, 0.0, -wx), (-wy, wx, 0.0))
+        g = (wx, wy, wz)
+        for i in range(3):
+            for j in range(3):
+                E[i, j] = ((1.0 if i == j else 0.0) + sinc * W[i][j]
+                           + a * (g[i] * g[j] - (t if i == j else 0.0)))
+        c[0] = a * wy + b * wz * wx
+        c[1] = -a * wx + b * wz * wy
+        c[2] = 1.0 + b * (wz * wz - t)
+        for i in range(3):
+            p[s + 1, i] = p[s, i] + l * (R[s, i, 0] * c[0] + R[s, i, 1] * c[1]
+                                         + R[s, i, 2] * c[2])
+            for j in range(3):
+                R[s + 1, i, j] = (R[s, i, 0] * E[0, j] + R[s, i, 1] * E[1, j]
+                                  + R[s, i, 2] * E[2, j])
+    return p, R
+
+
 # The smooth field's kernels live in fast_field (anatomy.sdf_fine evaluates through this name).
 from drake_cath.fast_field import tricubic  # noqa: E402,F401

@@ -145,9 +145,7 @@ class TelescopingStatics:
 
     def energy(self, problem: ChainProblem, gamma, chain: Optional[ChainState] = None) -> float:
         chain = chain or self.chain(gamma)
-        dg = np.ravel(gamma) - problem.gamma_rest.ravel()
-        elastic = 0.5 * np.sum(problem.Q * dg * dg) + problem.elastic_offset
-        return float(elastic - np.sum(problem.node_force_W * chain.p_W))
+        return self._energy_at(problem, gamma, chain.p_W)
 
     def wall_clearance(self, problem: ChainProblem, chain: ChainState):
         """d(p_k) - r_k for nodes 1..M (m) and its gradient (M, 3M)."""
@@ -269,9 +267,9 @@ class TelescopingStatics:
                     solve_time_s: float, solver: Optional[str] = None) -> StaticsResult:
         """Checks a candidate equilibrium independently of the solver and packages it."""
         x = np.asarray(x, float)
-        chain = self.chain(x)
+        p_W, R_W, lumen = self._check_chain(x)
         if self.has_walls:
-            d, _ = self.lumen.signed_distance(chain.p_W[1:])  # no Jacobian needed here
+            d, _ = lumen.signed_distance(p_W[1:])  # no Jacobian needed here
             clearance = d - problem.node_radius[1:]
         else:
             clearance = np.full(problem.num_segments, np.inf)
@@ -283,13 +281,33 @@ class TelescopingStatics:
         out = StaticsResult(
             success=success, status=status, solver=solver or self.solver_name,
             segments=problem.segments, rotations_rad=problem.rotations_rad,
-            energy_J=self.energy(problem, x, chain) if finite else float("nan"),
+            energy_J=self._energy_at(problem, x, p_W) if finite else float("nan"),
             max_violation_m=violation, solve_time_s=solve_time_s, last_iterate=x.reshape(-1, 3))
         if success:
             out.gamma = x.reshape(-1, 3)
-            out.p_W, out.R_W = chain.p_W, chain.R_W
+            out.p_W, out.R_W = p_W, R_W
             out.contact_nodes = 1 + np.flatnonzero(clearance <= CONTACT_TOLERANCE_M)
         return out
+
+    def _check_chain(self, x):
+        """(p_W, R_W, lumen) for make_result, re-evaluated from γ alone: numpy ChainState
+        and the lumen's own field, or, for the fast solver, the compiled equivalents
+        (fast_kernels.chain_poses, which follows ChainState's formulas rather than the
+        solver's kernel, and the compiled field, checked against the lumen's on probes):
+        the same numbers to ~1e-15, ~20x cheaper."""
+        if self.solver_name == "fast":
+            from drake_cath.fast_field import CompiledSmoothLumen
+            from drake_cath.fast_kernels import chain_poses
+            p_W, R_W = chain_poses(np.ascontiguousarray(x.reshape(-1, 3)), self.l, self.p_WB,
+                                   np.ascontiguousarray(self.R_WB))
+            return p_W, R_W, CompiledSmoothLumen.wrap(self.lumen)
+        chain = self.chain(x)
+        return chain.p_W, chain.R_W, self.lumen
+
+    def _energy_at(self, problem: ChainProblem, gamma, p_W) -> float:
+        dg = np.ravel(gamma) - problem.gamma_rest.ravel()
+        elastic = 0.5 * np.sum(problem.Q * dg * dg) + problem.elastic_offset
+        return float(elastic - np.sum(problem.node_force_W * p_W))
 
 
 class _ChainCache:
