@@ -72,3 +72,42 @@ def _barycentric(q, a, b, c):
     v = (d11 * d20 - d01 * d21) / denominator
     w = (d00 * d21 - d01 * d20) / denominator
     return np.stack([1.0 - v - w, v, w], axis=1)
+
+
+class ScreenedPenetration:
+    """max(0, max_k r_k - d(p_k)) for an exact signed distance d (m, positive inside), asking
+    d only where a bound cannot rule penetration out: the same number as asking it at every
+    point, for ~1/8 of the queries on a plan's shapes (each point costs the AABB query
+    ~30 µs, and most of a tool lies well inside the lumen).
+
+    The signed distance to a closed surface is 1-Lipschitz, so d(p) ≥ d(q) - |p - q| for any
+    point q whose distance is known. Each point queried becomes the anchor of its grid cell
+    (`cell_m`); a later point whose anchor gives d(p) > r_k cannot penetrate: its r_k - d(p)
+    is negative, and the maximum is taken with 0. Shapes of one plan revisit the same cells
+    (a move shifts a tool by a segment or so)."""
+
+    # Covers the rounding of d and of |p - q| (~1e-17 m) with room to spare.
+    ROUNDING_M = 1e-12
+
+    def __init__(self, signed_distance, cell_m: float = 1e-3):
+        self.signed_distance = signed_distance
+        self.cell_m = float(cell_m)
+        self.anchors: dict = {}  # cell -> (q, d(q))
+
+    def __call__(self, p, radius) -> float:
+        p = np.asarray(p, float)
+        radius = np.broadcast_to(np.asarray(radius, float), (len(p),))
+        keys = [tuple(k) for k in np.floor(p / self.cell_m).astype(np.int64).tolist()]
+        ask = np.ones(len(p), bool)
+        for i, key in enumerate(keys):
+            anchor = self.anchors.get(key)
+            if anchor is not None:
+                q, d_q = anchor
+                ask[i] = d_q - np.linalg.norm(p[i] - q) <= radius[i] + self.ROUNDING_M
+        rows = np.flatnonzero(ask)
+        if len(rows) == 0:
+            return 0.0
+        d = np.asarray(self.signed_distance(p[rows]), float)
+        for i, d_i in zip(rows.tolist(), d.tolist()):
+            self.anchors[keys[i]] = (p[i].copy(), d_i)
+        return float(max(0.0, np.max(radius[rows] - d)))

@@ -19,6 +19,7 @@ from typing import Callable, Optional, Sequence
 
 import numpy as np
 
+from drake_cath.anatomy.exact_distance import ScreenedPenetration
 from drake_cath.errors import PlanningError
 from drake_cath.statics import StaticsResult, TelescopingStatics
 
@@ -205,6 +206,7 @@ class Planner:
         self.tried: set = set()  # (parent index, configuration) already solved
         self.goal: Optional[Node] = None
         self._start = 0.0
+        self._penetration: Optional[ScreenedPenetration] = None  # the exact check's cache
 
     # ---- budget ------------------------------------------------------------------------
 
@@ -232,8 +234,10 @@ class Planner:
         if self.task.exact_signed_distance is None:
             return max(0.0, result.max_violation_m)
         problem = self.statics.problem(result.segments, result.rotations_rad)
-        d = self.task.exact_signed_distance(result.p_W[1:])
-        return float(max(0.0, np.max(problem.node_radius[1:] - d)))
+        if self._penetration is None or \
+                self._penetration.signed_distance is not self.task.exact_signed_distance:
+            self._penetration = ScreenedPenetration(self.task.exact_signed_distance)
+        return self._penetration(result.p_W[1:], problem.node_radius[1:])
 
     def check(self, result: StaticsResult, segments) -> tuple[str, float]:
         """(why the shape is rejected, or ""; its exact-mesh penetration)."""
