@@ -34,7 +34,7 @@ from typing import Optional
 
 import numpy as np
 from pydrake.solvers import SnoptSolver
-from scipy.linalg.lapack import dpotrf, dtrtrs
+from scipy.linalg.lapack import dpotrf, dsyevr, dtrtrs
 
 from drake_cath import fast_kernels as fk
 from drake_cath import fast_qp
@@ -185,13 +185,11 @@ class SqpSolver:
         # Newton step in every other direction (a diagonal shift would shrink it).
         self._rho = 0.0
         Hm = H + (rho - tried) * AtA if len(active) else H
-        values, vectors = np.linalg.eigh(Hm)
-        floor = 1e-8 * max(1.0, float(np.max(np.abs(values))))
-        modified = (vectors * np.maximum(np.abs(values), floor)) @ vectors.T
+        modified, shift = _flip_negative_eigenvalues(Hm)
         L, info = dpotrf(np.asfortranarray(0.5 * (modified + modified.T)), lower=1, clean=0,
                          overwrite_a=1)
         if info == 0:
-            return L, min(float(np.min(values)), -floor)  # < 0: not the exact Hessian
+            return L, shift  # < 0: not the exact Hessian
         raise FloatingPointError("the Lagrangian Hessian could not be made positive definite")
 
     def _solve_qp(self, pt: _Point, L, lam0):
@@ -285,6 +283,32 @@ class SqpSolver:
         correction = -dtrtrs(L, Y[:, active] @ mu, lower=1, trans=1)[0]
         out = _Point(self, pt.x + p + correction)
         return out if out.finite else None
+
+
+def _flip_negative_eigenvalues(H):
+    """(V max(|Λ|, floor) Vᵀ, min(λ_min, -floor)) for H = V Λ Vᵀ, floor = 1e-8 max(1, |λ|_max):
+    H plus the change on the eigenvalues below floor, the only ones it makes. Those come
+    from dsyevr on the eigenvalues at most a bound on floor (1e-8 of the largest row sum):
+    the few below the wall's negative curvature, for about half the cost of every
+    eigenpair (numpy.linalg.eigh), and the same matrix to rounding. floor itself matters
+    only if one of them lies within the bound of 0; λ_max is then computed too."""
+    n = len(H)
+    bound = 1e-8 * max(1.0, float(np.max(np.sum(np.abs(H), axis=1))))
+    values, vectors, m, _, info = dsyevr(H, compute_v=1, range="V", lower=1, vl=-np.inf,
+                                         vu=bound)
+    if info != 0 or m == 0:  # nothing below the bound (H is definite but ill-conditioned)
+        values, vectors = np.linalg.eigh(H)
+        floor = 1e-8 * max(1.0, float(np.max(np.abs(values))))
+        return ((vectors * np.maximum(np.abs(values), floor)) @ vectors.T,
+                min(float(values[0]), -floor))
+    values, vectors = values[:m], vectors[:, :m]
+    largest = -float(values[0])
+    if np.any(np.abs(values) < bound):
+        top = dsyevr(H, compute_v=0, range="I", lower=1, il=n, iu=n)
+        largest = max(largest, abs(float(top[0][0])))
+    floor = 1e-8 * max(1.0, largest)
+    gain = np.maximum(np.abs(values), floor) - values
+    return H + (vectors * gain) @ vectors.T, min(float(values[0]), -floor)
 
 
 # ---- the entry point used by TelescopingStatics(solver="fast") -----------------------------
