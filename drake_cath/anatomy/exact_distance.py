@@ -98,16 +98,19 @@ class ScreenedPenetration:
         p = np.asarray(p, float)
         radius = np.broadcast_to(np.asarray(radius, float), (len(p),))
         keys = [tuple(k) for k in np.floor(p / self.cell_m).astype(np.int64).tolist()]
-        ask = np.ones(len(p), bool)
-        for i, key in enumerate(keys):
-            anchor = self.anchors.get(key)
-            if anchor is not None:
-                q, d_q = anchor
-                ask[i] = d_q - np.linalg.norm(p[i] - q) <= radius[i] + self.ROUNDING_M
+        anchors = [self.anchors.get(key) for key in keys]
+        known = np.array([a is not None for a in anchors], bool)
+        ask = ~known
+        if known.any():
+            rows = np.flatnonzero(known)
+            q = np.array([anchors[i][0] for i in rows])
+            d_q = np.array([anchors[i][1] for i in rows])
+            bound = d_q - np.linalg.norm(p[rows] - q, axis=1)
+            ask[rows] = bound <= radius[rows] + self.ROUNDING_M
         rows = np.flatnonzero(ask)
         if len(rows) == 0:
             return 0.0
         d = np.asarray(self.signed_distance(p[rows]), float)
-        for i, d_i in zip(rows.tolist(), d.tolist()):
-            self.anchors[keys[i]] = (p[i].copy(), d_i)
+        for i, q_i, d_i in zip(rows.tolist(), p[rows].tolist(), d.tolist()):
+            self.anchors[keys[i]] = (q_i, d_i)
         return float(max(0.0, np.max(radius[rows] - d)))
