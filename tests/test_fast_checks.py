@@ -1,0 +1,112 @@
+"""The fast path's cheaper checks give the numbers of the ones they replace: make_result's
+compiled re-evaluation (fast_kernels.chain_poses and the compiled field) against numpy's
+ChainState and the lumen's own field, the partial eigenvalue flip against a full
+eigendecomposition, and the screened exact-mesh penetration against querying every node."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from drake_cath import fast_kernels as fk
+from drake_cath.anatomy.exact_distance import IglExactDistance, ScreenedPenetration
+from drake_cath.fast_statics import _flip_negative_eigenvalues
+from drake_cath.kinematics import ChainState, base_rotation
+from drake_cath.statics import TelescopingStatics
+from drake_cath.tools import load_tool
+
+L_SEG = 1.25e-3
+R0 = base_rotation([0.3, -0.5, 0.8], [1.0, 0.0, 0.0])
+P0 = np.array([0.01, -0.02, 0.03])
+ARCH = Path(__file__).resolve().parents[1] / "models" / "anatomy" / "arch_type1.yaml"
+rng = np.random.default_rng(5)
+
+
+@pytest.mark.parametrize("scale", [0.0, 1e-4, 0.09, 0.11, 0.5, 2.5])
+def test_chain_poses_are_the_kinematics_poses(scale):
+    """Both sides of kinematics' series switch at θ = 0.1, and large angles."""
+    gamma = rng.normal(size=(40, 3)) * scale
+    p_W, R_W = fk.chain_poses(gamma, L_SEG, P0, R0)
+    reference = ChainState(gamma, L_SEG, P0, R0)
+    assert np.max(np.abs(p_W - reference.p_W)) <= 1e-16 * 40
+    assert np.max(np.abs(R_W - reference.R_W)) <= 1e-14
+
+
+@pytest.fixture(scope="module")
+def arch():
+    from drake_cath.anatomy.anatomy import load_anatomy
+    return load_anatomy(ARCH)
+
+
+def test_a_fast_result_is_checked_to_the_numbers_of_the_numpy_check(arch):
+    wire = load_tool("radifocus_glidewire_035")
+    fast, snopt = (TelescopingStatics([wire], L_SEG, arch.p_WB, arch.R_WB, arch.lumen,
+                                      solver=s) for s in ("fast", "snopt"))
+    solved = fast.solve([50], [0.4])
+    assert solved.success and len(solved.contact_nodes) >= 1
+    problem = fast.problem([50], [0.4])
+    for x in (solved.gamma.ravel(), solved.gamma.ravel() * 1.3):  # on the wall, then across it
+        a = fast.make_result(problem, x, True, "", 0.0)
+        b = snopt.make_result(problem, x, True, "", 0.0)
+        assert a.success == b.success
+        assert a.max_violation_m == pytest.approx(b.max_violation_m, rel=0, abs=1e-13)
+        assert a.energy_J == pytest.approx(b.energy_J, rel=1e-13)
+        if a.success:
+            assert np.max(np.abs(a.p_W - b.p_W)) <= 1e-15
+            assert np.max(np.abs(a.R_W - b.R_W)) <= 1e-14
+            assert np.array_equal(a.contact_nodes, b.contact_nodes)
+    assert not fast.make_result(problem, solved.gamma.ravel() * 1.3, True, "", 0.0).success
+
+
+def _full_flip(H):
+    values, vectors = np.linalg.eigh(H)
+    floor = 1e-8 * max(1.0, float(np.max(np.abs(values))))
+    return ((vectors * np.maximum(np.abs(values), floor)) @ vectors.T,
+            min(float(values[0]), -floor))
+
+
+@pytest.mark.parametrize("case", ["clear", "near_zero", "tiny_negative"])
+def test_partial_eigenvalue_flip_is_the_full_one(case):
+    """floor = 1e-8 λ_max = 1e-3. "clear": every eigenvalue far from it (the partial flip
+    never needs λ_max); the others put one within it, which must end at the floor."""
+    n = 90
+    Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    values = np.geomspace(1.0, 1e5, n)
+    values[:4] = [-12.0, -3.0, -0.5, -0.1]
+    if case == "near_zero":
+        values[4] = 1e-6
+    if case == "tiny_negative":
+        values[4] = -2e-4
+    H = (Q * values) @ Q.T
+    H = 0.5 * (H + H.T)
+    modified, shift = _flip_negative_eigenvalues(H)
+    reference, reference_shift = _full_flip(H)
+    assert np.max(np.abs(modified - reference)) <= 1e-13 * np.max(np.abs(reference))
+    assert shift == pytest.approx(reference_shift, rel=1e-12)
+    # Every eigenvalue ends at least at the floor, 1e-8 λ_max = 1e-3.
+    assert np.min(np.linalg.eigvalsh(0.5 * (modified + modified.T))) >= 0.999e-3
+
+
+def test_screened_penetration_is_the_full_query_with_fewer_queries():
+    """Chains drifting along a 10 mm tube, some nodes pressed into its wall."""
+    tube = trimesh.creation.cylinder(radius=5e-3, height=0.1, sections=48)
+    exact = IglExactDistance(tube.vertices, tube.faces)
+    asked = []
+
+    def counted(p):
+        asked.append(len(p))
+        return exact(p)
+
+    screen = ScreenedPenetration(counted)
+    radius = np.r_[np.full(20, 0.445e-3), np.full(20, 0.85e-3)]
+    s = np.arange(40) * 1.25e-3 - 0.03
+    total = 0
+    for k in range(60):
+        lateral = 4.2e-3 * np.clip(np.sin(0.07 * k + 0.15 * np.arange(40)), 0.0, 1.1)
+        p = np.column_stack([lateral, 1e-4 * k * np.ones(40), s + 0.3e-3 * k])
+        p += rng.normal(size=p.shape) * 2e-5
+        expected = float(max(0.0, np.max(radius - exact(p))))
+        assert screen(p, radius) == expected
+        total += len(p)
+    assert sum(asked) < 0.6 * total
