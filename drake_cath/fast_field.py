@@ -107,7 +107,7 @@ def smooth_field(p_W, R_WA, p_WA, origin, h, brick, num_bricks, brick_index, coe
     n = p_W.shape[0]
     d = np.zeros(n)
     gA = np.zeros((n, 3))
-    HA = np.zeros((n, 3, 3))
+    HA = np.zeros((n if want_hessian else 0, 3, 3))
     in_band = np.zeros(n, np.bool_)
     wx = np.empty((3, 4))
     wy = np.empty((3, 4))
@@ -159,7 +159,7 @@ def smooth_field(p_W, R_WA, p_WA, origin, h, brick, num_bricks, brick_index, coe
                 _tricubic_at(fine_coeffs, fbase, fine_size, tf[0], tf[1], tf[2], h_fine,
                              want_hessian, wx, wy, wz, d, gA, HA, i)
     g = np.zeros((n, 3))
-    H = np.zeros((n, 3, 3))
+    H = np.zeros((n if want_hessian else 0, 3, 3))
     for i in range(n):
         for a in range(3):
             g[i, a] = R_WA[a, 0] * gA[i, 0] + R_WA[a, 1] * gA[i, 1] + R_WA[a, 2] * gA[i, 2]

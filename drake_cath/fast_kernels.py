@@ -181,12 +181,20 @@ def force_gradient(p, B, G, w):
     """∇_γ Σ_k w_k·p_k as (M, 3); w (M+1, 3), w_0 unused."""
     M = B.shape[0]
     g = np.empty((M, 3))
-    Wsum = np.zeros(3)
-    Msum = np.zeros(3)
-    for s in range(M - 1, -1, -1):
-        Wsum += w[s + 1]
-        Msum += _cross(p[s + 1], w[s + 1])
-        g[s] = _mtv(G[s], Wsum) + _mtv(B[s], Msum)
+    W0 = W1 = W2 = 0.0
+    M0 = M1 = M2 = 0.0
+    for s in range(M - 1, -1, -1):  # in scalars: a temporary per segment cost ~2/3 of it
+        a0, a1, a2 = p[s + 1, 0], p[s + 1, 1], p[s + 1, 2]
+        b0, b1, b2 = w[s + 1, 0], w[s + 1, 1], w[s + 1, 2]
+        W0 += b0
+        W1 += b1
+        W2 += b2
+        M0 += a1 * b2 - a2 * b1
+        M1 += a2 * b0 - a0 * b2
+        M2 += a0 * b1 - a1 * b0
+        for j in range(3):
+            g[s, j] = ((G[s, 0, j] * W0 + G[s, 1, j] * W1 + G[s, 2, j] * W2)
+                       + (B[s, 0, j] * M0 + B[s, 1, j] * M1 + B[s, 2, j] * M2))
     return g
 
 
@@ -205,14 +213,6 @@ def constraint_jacobian(p, B, G, nodes, normals, scale):
                                            + G[s, 2, j] * n[2] + B[s, 0, j] * mu[0]
                                            + B[s, 1, j] * mu[1] + B[s, 2, j] * mu[2])
     return A
-
-
-@njit(cache=True)
-def _mtv(A, v):
-    """Aᵀ v."""
-    return np.array([A[0, 0] * v[0] + A[1, 0] * v[1] + A[2, 0] * v[2],
-                     A[0, 1] * v[0] + A[1, 1] * v[1] + A[2, 1] * v[2],
-                     A[0, 2] * v[0] + A[1, 2] * v[1] + A[2, 2] * v[2]])
 
 
 @njit(cache=True)

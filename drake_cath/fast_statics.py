@@ -28,6 +28,7 @@ than a segment length is refused outright: no shape can satisfy the wall there.
 """
 
 import dataclasses
+import math
 import time
 import types
 from typing import Optional
@@ -100,8 +101,8 @@ class _Point:
         self.p_W = self.p + s.p_WB
         dx = x - s.x_rest
         self.f = s.scale * (0.5 * np.dot(s.Q * dx, dx) - np.sum(s.F * self.p_W))
-        self.grad = s.scale * s.Q * dx + fk.force_gradient(self.p, self.B, self.G,
-                                                           -s.scale * s.F).ravel()
+        self.grad = s.scaled_Q * dx + fk.force_gradient(self.p, self.B, self.G,
+                                                         s.force_w).ravel()
         if s.has_walls:
             d, self.normal = s.lumen.signed_distance(self.p_W[1:])
             self.c = (d - s.radius) / s.l
@@ -109,7 +110,7 @@ class _Point:
             self.normal = np.zeros((s.M, 3))
             self.c = np.full(s.M, np.inf)
         self.violation = float(np.sum(np.maximum(0.0, -self.c)))
-        self.finite = bool(np.isfinite(self.f) and np.all(np.isfinite(self.grad)))
+        self.finite = bool(math.isfinite(self.f) and np.isfinite(self.grad).all())
 
     def merit(self, nu: float) -> float:
         return self.f + nu * self.violation
@@ -138,6 +139,7 @@ class SqpSolver:
         self.radius = problem.node_radius[1:]
         self.all_rows = np.arange(self.M)
         self.force_w = -self.scale * self.F
+        self.scaled_Q = self.scale * self.Q
         self._rho = 0.0  # the last ρ of the A_aᵀA_a modification that made H definite
         self.trace: list[tuple] = []  # per iteration: (f, violation, step, alpha, shift, active)
 
@@ -150,7 +152,7 @@ class SqpSolver:
               np.zeros((0, 3, 3)))
         return fk.lagrangian_hessian(
             pt.x.reshape(-1, 3), self.l, pt.p, pt.R, pt.D, pt.Jl, pt.B, pt.G, pt.coef,
-            self.force_w, self.scale * self.Q, active + 1, lam[active] / self.l,
+            self.force_w, self.scaled_Q, active + 1, lam[active] / self.l,
             np.ascontiguousarray(pt.normal[active]), d2, rho / self.l ** 2)
 
     def _factor(self, H, pt: _Point, lam: np.ndarray, rho: float):
