@@ -26,6 +26,7 @@ from drake_cath.tools import ToolSpec, load_tool, segment_properties
 MM = 1e-3
 PLANNER_MODES = ("paper", "guided")
 SOLVERS = ("snopt", "ipopt", "fast")
+REFERENCE_SOLVERS = ("snopt", "ipopt")
 
 
 @dataclasses.dataclass
@@ -42,6 +43,12 @@ class PlannerSettings:
     # Tools the planner may move, by name; empty means the innermost tool only (the paper
     # actuated only the guidewire).
     actuated_tools: list[str] = dataclasses.field(default_factory=list)
+    # A reference solver (snopt | ipopt) that must reproduce every step of the plan: a move
+    # it lands elsewhere on is multi-stable, so it is discarded and the search goes on.
+    # null: the plan is checked by the planning solver only.
+    verify_with: Optional[str] = None
+    # Plans the reference may reject before planning gives up.
+    max_verify_rounds: int = 8
 
 
 @dataclasses.dataclass
@@ -155,6 +162,11 @@ def validate_scenario(s: Scenario) -> Scenario:
         raise ConfigError(f"{where}: planner.step_segments must be at least 1.")
     if p.step_rotation_deg is not None and not 0 < p.step_rotation_deg <= 180:
         raise ConfigError(f"{where}: planner.step_rotation_deg must be in (0, 180].")
+    if p.verify_with is not None and p.verify_with not in REFERENCE_SOLVERS:
+        raise ConfigError(f"{where}: planner.verify_with '{p.verify_with}' is not a reference "
+                          f"solver; use one of {', '.join(REFERENCE_SOLVERS)}, or null.")
+    if p.max_verify_rounds < 1:
+        raise ConfigError(f"{where}: planner.max_verify_rounds must be at least 1.")
     if s.statics.solver not in SOLVERS:
         raise ConfigError(f"{where}: statics.solver '{s.statics.solver}' is unknown; use one "
                           f"of {', '.join(SOLVERS)}.")

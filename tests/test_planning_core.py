@@ -163,3 +163,75 @@ def test_descent_places_the_tip_between_the_lattice_turns():
     assert goal.distance_m < task.tolerance_m
     assert goal.segments == (16,)
     assert abs(math.degrees(goal.rotations_rad[0]) - 47.0) <= 1.25
+
+
+def _tree_path_moves(result, node):
+    chain = result.path(node)
+    return list(zip((n.key for n in chain), (n.key for n in chain[1:])))
+
+
+def test_a_discarded_move_is_never_taken_again_and_the_search_goes_on():
+    statics, task, space = _torus_case(target_angle_deg=35.0, target_offset=2.5 * MM)
+    planner = GuidedSearch(statics, task, space, max_explored=150,
+                           geodesic=_torus_geodesic(task, statics))
+    first = planner.plan()
+    assert first.reached, first.stop_reason
+    path = first.path()
+    banned = (path[-2].key, path[-1].key)  # the move onto the goal
+    planner.discard_move(*banned)
+    second = planner.resume()
+    assert second.reached, second.stop_reason
+    moves = list(zip((n.key for n in second.path()), (n.key for n in second.path()[1:])))
+    assert banned not in moves
+    # Exactly the tree nodes whose tree path takes the banned move are discarded.
+    for n in second.nodes:
+        assert (n.index in second.discarded) == (banned in _tree_path_moves(second, n))
+    assert second.goal.index not in second.discarded
+    replay = replay_steps(statics, [n.segments for n in second.path()],
+                          [n.rotations_rad for n in second.path()])
+    tips = np.array([r.p_tip_W for r in replay])
+    assert np.max(np.linalg.norm(tips - [n.tip_W for n in second.path()], axis=1)) < 0.1 * MM
+
+
+class _ShiftedReference:
+    """A test fake of a reference solver: the real statics, except that one configuration's
+    shape lands 1 mm off along x (as SNOPT does at a multi-stable step)."""
+
+    def __init__(self, statics, key):
+        self.statics, self.key, self.solver_name = statics, key, "shifted-fake"
+
+    def move(self, previous, segments, rotations):
+        result = self.statics.move(previous, segments, rotations)
+        if (tuple(segments), tuple(rotations)) == self.key:
+            result.p_W = result.p_W + np.array([1 * MM, 0, 0])
+        return result
+
+
+def test_verification_discards_the_move_the_reference_does_not_reproduce():
+    from drake_cath.planning.run import verify_plan
+    statics, task, space = _torus_case(target_angle_deg=35.0, target_offset=2.5 * MM)
+    planner = GuidedSearch(statics, task, space, max_explored=150,
+                           geodesic=_torus_geodesic(task, statics))
+    first = planner.plan()
+    path = first.path()
+    k = len(path) // 2
+    reference = _ShiftedReference(statics, path[k].key)
+    result, record = verify_plan(planner, first, reference, max_rounds=4)
+    assert record["discarded_moves"][0]["step"] == k
+    assert record["agreed"] and result.reached
+    assert path[k].key not in [n.key for n in result.path()]
+
+
+def test_verification_with_snopt_accepts_the_fast_plan_it_reproduces():
+    from drake_cath.planning.run import verify_plan
+    reference, task, space = _torus_case(target_angle_deg=35.0, target_offset=2.5 * MM)
+    fast = TelescopingStatics(reference.tools, L, reference.p_WB, reference.R_WB,
+                              reference.lumen, solver="fast")
+    planner = GuidedSearch(fast, task, space, max_explored=40,
+                           geodesic=_torus_geodesic(task, fast))
+    first = planner.plan()
+    assert first.reached, first.stop_reason
+    result, record = verify_plan(planner, first, reference, max_rounds=2)
+    assert record["solver"] == "snopt"
+    assert record["agreed"] and record["discarded_moves"] == []
+    assert result is first

@@ -11,9 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from drake_cath.planning import run as planning_run
-from drake_cath.scenario import PLANNER_MODES, SOLVERS, load_scenario
-
-REFERENCE_SOLVERS = ("snopt", "ipopt")
+from drake_cath.scenario import PLANNER_MODES, REFERENCE_SOLVERS, SOLVERS, load_scenario
 
 MM = 1e-3
 EXIT_NOT_REACHED = 1
@@ -33,6 +31,10 @@ def register(subparsers):
     p.add_argument("--check-with", choices=REFERENCE_SOLVERS,
                    help="replay the plan with this reference solver and record how far its "
                         "tips land from the plan's (plan.json: check)")
+    p.add_argument("--verify-with", choices=REFERENCE_SOLVERS + ("none",),
+                   help="a reference solver that must reproduce every step; a move it lands "
+                        "elsewhere on is discarded and the search goes on (default: the "
+                        "scenario's planner.verify_with)")
     p.add_argument("--verbose", action="store_true",
                    help="print every explored configuration (to stderr)")
     p.set_defaults(func=run)
@@ -59,7 +61,8 @@ def _progress():
 def run(args: argparse.Namespace) -> int:
     scenario = planning_run.with_overrides(
         load_scenario(args.scenario), mode=args.mode, seed=args.seed, solver=args.solver,
-        max_explored=args.max_explored, time_budget_s=args.time_budget)
+        max_explored=args.max_explored, time_budget_s=args.time_budget,
+        verify_with=args.verify_with)
     out = Path(args.out)
     # Loading and checking happen before the progress bar: a bad target is refused here.
     anatomy, *_ = planning_run.prepare(scenario)
@@ -88,11 +91,27 @@ def run(args: argparse.Namespace) -> int:
                planning_run.write_tree(outcome.result, outcome.plan, out / "tree.json")]
     if not args.no_viz:
         written += _write_views(outcome, out, notes)
+    verification = outcome.plan.extra.get("verification")
+    if verification is not None:
+        notes.append(_verification_note(verification))
     _summary(outcome, written, notes)
-    if outcome.result.reached:
+    if outcome.result.reached and (verification is None or verification["agreed"]):
         return 0
+    if outcome.result.reached:
+        print(f"drake-cath plan: the plan reaches the target with the planning solver, but "
+              f"{verification['solver']} does not reproduce it "
+              f"({_verification_note(verification)}); it relies on multi-stable moves. Raise "
+              f"planner.max_verify_rounds or the budgets, or run with --verify-with none to "
+              f"accept it unverified. Plan and tree are saved in {out}.", file=sys.stderr)
+        return EXIT_NOT_REACHED
     _explain_failure(outcome, out)
     return EXIT_NOT_REACHED
+
+
+def _verification_note(v: dict) -> str:
+    state = "every step reproduced" if v["agreed"] else "NOT reproduced"
+    return (f"{v['solver']} verification: {state} within {v['tolerance_mm']:g} mm; "
+            f"{len(v['discarded_moves'])} multi-stable move(s) discarded, {v['seconds']:.1f} s")
 
 
 def _attempt_line(planner) -> str:

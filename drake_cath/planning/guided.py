@@ -81,6 +81,7 @@ class GuidedSearch(Planner):
         self._order = itertools.count()
         self._priority: dict[int, float] = {}
         self._descended_to = math.inf  # the best distance a descent has ended at
+        self._polished: set[int] = set()  # goal nodes polish has run from or ended at
 
     def leading_tool(self, node: Node) -> int:
         return int(np.argmax(node.segments))  # ties: the innermost
@@ -155,11 +156,12 @@ class GuidedSearch(Planner):
                                      self.primitives(node)))
 
     def search(self):
-        root = self.root()
-        self._push(root, self.heuristic(root))
+        if not self.nodes:
+            root = self.root()
+            self._push(root, self.heuristic(root))
         while self.budget_left() and self._queue:
             _, _, index, moves = self._queue[0]
-            item = next(moves, None)
+            item = next(moves, None) if self.live(self.nodes[index]) else None
             if item is None:
                 heapq.heappop(self._queue)
                 continue
@@ -175,8 +177,12 @@ class GuidedSearch(Planner):
             self._push(child, priority)
             if self.is_near(child) and child.distance_m < self._descended_to:
                 self.descend(child)
-        if self.goal is not None:
+        if self.goal is not None and self.goal.index not in self._polished:
             self.polish()
+            self._polished.add(self.goal.index)
+
+    def on_discard(self):
+        self._descended_to = math.inf
 
     def is_near(self, node: Node) -> bool:
         return node.distance_m < 2 * self.task.tolerance_m + \
@@ -190,6 +196,7 @@ class GuidedSearch(Planner):
         reached = self.goal
         end = self.descend(reached, stop_at_goal=False,
                            min_gain_m=POLISH_MIN_GAIN * self.task.tolerance_m)
+        self._polished.add(reached.index)
         if end.distance_m < reached.distance_m:
             self.goal = end
 

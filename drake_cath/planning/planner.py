@@ -25,6 +25,7 @@ from drake_cath.statics import StaticsResult, TelescopingStatics
 
 MM = 1e-3
 MAX_PENETRATION_M = 0.05 * MM
+BANNED_REASON = "multi-stable move: the reference solver lands elsewhere (discarded)"
 # Two shapes of one configuration this close at every node are the same state (shortcut).
 SAME_SHAPE_M = 1e-6
 
@@ -156,6 +157,8 @@ class PlanningResult:
     # The plan after shortcutting the tree path (guided mode), and the solves that cost.
     shortened: Optional[list[Node]] = None
     shortcut_solves: int = 0
+    # Tree nodes reached through a move a reference solver does not reproduce (discard_move).
+    discarded: frozenset = frozenset()
 
     @property
     def explored(self) -> int:
@@ -167,7 +170,8 @@ class PlanningResult:
 
     @property
     def best(self) -> Node:
-        return min(self.nodes, key=lambda n: n.distance_m)
+        return min((n for n in self.nodes if n.index not in self.discarded),
+                   key=lambda n: n.distance_m)
 
     def path(self, node: Optional[Node] = None) -> list[Node]:
         """The plan: V(0) ... the goal (shortcut if it was), else the node nearest the target;
@@ -205,6 +209,10 @@ class Planner:
         self.index_of: dict = {}  # configuration -> node index
         self.tried: set = set()  # (parent index, configuration) already solved
         self.goal: Optional[Node] = None
+        # Moves (from configuration, to configuration) a reference solver lands elsewhere on,
+        # and the tree nodes reached through one (see discard_move).
+        self.banned: set = set()
+        self.discarded: set = set()
         self._start = 0.0
         self._penetration: Optional[ScreenedPenetration] = None  # the exact check's cache
 
@@ -254,6 +262,11 @@ class Planner:
     def dir_kin(self, parent: Optional[Node], segments, rotations) -> Optional[Node]:
         """Solves V from the parent's shape; returns the new node, or None if rejected."""
         segments, rotations = tuple(int(m) for m in segments), tuple(rotations)
+        if parent is not None and (parent.key, (segments, rotations)) in self.banned:
+            self.tried.add((parent.index, (segments, rotations)))
+            self.attempts.append(Attempt(parent.index, segments, rotations, False,
+                                         BANNED_REASON, None))
+            return None
         warm = parent.result if parent is not None else None
         result = self.statics.move(warm, list(segments), list(rotations))
         parent_index = parent.index if parent is not None else -1
@@ -305,6 +318,8 @@ class Planner:
     def moved_node(self, previous: Node, segments, rotations) -> Optional[Node]:
         """The configuration moved to from `previous`'s shape, as a new node (not in the
         tree), or None if it is rejected."""
+        if (previous.key, (tuple(segments), tuple(rotations))) in self.banned:
+            return None
         result = self.statics.move(previous.result, list(segments), list(rotations))
         reason, penetration = self.check(result, segments)
         if reason:
@@ -354,6 +369,10 @@ class Planner:
 
     def plan(self) -> PlanningResult:
         self._start = time.perf_counter()
+        return self.resume()
+
+    def resume(self) -> PlanningResult:
+        """Searches on from the tree as it stands (after discard_move) within the budgets."""
         self.search()
         stop = self.stop_reason()
         shortened, solves = None, 0
@@ -361,7 +380,39 @@ class Planner:
             tree_path = PlanningResult(self.nodes, self.attempts, self.goal, 0.0, stop).path()
             shortened, solves = self.shortcut(tree_path)
         return PlanningResult(self.nodes, self.attempts, self.goal, self.elapsed_s(), stop,
-                              shortened, solves)
+                              shortened, solves, frozenset(self.discarded))
+
+    def pause(self, seconds: float):
+        """Leaves `seconds` (spent outside the search, e.g. verifying a plan) out of the
+        planning time and its budget."""
+        self._start += seconds
+
+    # ---- agreement with a reference solver ---------------------------------------------
+
+    def discard_move(self, from_key, to_key):
+        """Bans the move from configuration `from_key` to `to_key`: a reference solver, from
+        the same shape, lands on another equilibrium (the step is multi-stable, so a real
+        wire could snap either way), or fails. Every tree node reached through the move is
+        dropped; its configuration may be reached again by another route. A goal among them
+        is no longer the goal."""
+        self.banned.add((from_key, to_key))
+        for node in self.nodes:  # parents precede their children
+            if node.parent < 0 or node.index in self.discarded:
+                continue
+            parent = self.nodes[node.parent]
+            if parent.index in self.discarded or (parent.key, node.key) in self.banned:
+                self.discarded.add(node.index)
+                if self.index_of.get(node.key) == node.index:
+                    del self.index_of[node.key]
+        if self.goal is not None and self.goal.index in self.discarded:
+            self.goal = None
+        self.on_discard()
+
+    def on_discard(self):
+        """A mode's hook to forget search state built on discarded nodes."""
+
+    def live(self, node: Node) -> bool:
+        return node.index not in self.discarded
 
 
 def replay_steps(statics: TelescopingStatics, segments: Sequence[Sequence[int]],

@@ -55,6 +55,9 @@ class PaperRRT(Planner):
         d2 = np.sum((self._coords - query) ** 2, axis=1)
         return self.nodes[int(np.argmin(d2))]
 
+    def on_discard(self):
+        self._coords[sorted(self.discarded)] = np.inf  # never the nearest vertex again
+
     def steer(self, near: Node, v_rand):
         segments = list(near.segments)
         rotations = list(near.rotations_rad)
@@ -65,8 +68,8 @@ class PaperRRT(Planner):
         return self.space.clamp(segments, rotations)
 
     def search(self):
-        root = self.root()
-        self._coords = self._coordinates([root])
+        if not self.nodes:
+            self._coords = self._coordinates([self.root()])
         duplicates = 0
         while self.budget_left():
             v_rand = self.rand_conf()

@@ -10,6 +10,7 @@ Used by `drake-cath plan`, the plan benchmark and anyone who plans from Python:
 import dataclasses
 import json
 import math
+import time
 from pathlib import Path
 from typing import Callable, Optional
 
@@ -22,6 +23,9 @@ from drake_cath.planning.planner import (MAX_PENETRATION_M, PlanningResult, Sear
 from drake_cath.scenario import Scenario, build_statics
 
 MM = 1e-3
+# A step reproduces when every node of the reference's shape is this close to the plan's:
+# the replay tolerance of the planner issue (the plan's tips to <= 0.1 mm).
+AGREEMENT_M = 0.1 * MM
 
 
 @dataclasses.dataclass
@@ -41,7 +45,7 @@ class PlanOutcome:
 
 
 def with_overrides(scenario: Scenario, mode=None, seed=None, solver=None, max_explored=None,
-                   time_budget_s=None) -> Scenario:
+                   time_budget_s=None, verify_with=None) -> Scenario:
     s = dataclasses.replace(scenario, planner=dataclasses.replace(scenario.planner),
                             statics=dataclasses.replace(scenario.statics))
     if mode is not None:
@@ -54,6 +58,8 @@ def with_overrides(scenario: Scenario, mode=None, seed=None, solver=None, max_ex
         s.planner.max_explored = int(max_explored)
     if time_budget_s is not None:
         s.planner.time_budget_s = float(time_budget_s)
+    if verify_with is not None:
+        s.planner.verify_with = None if verify_with == "none" else verify_with
     from drake_cath.scenario import validate_scenario
     return validate_scenario(s)
 
@@ -94,9 +100,61 @@ def plan_scenario(scenario: Scenario, anatomy=None, progress: Optional[Callable]
     if on_ready is not None:
         on_ready(planner)
     result = planner.plan()
+    verification = None
+    if scenario.planner.verify_with is not None:
+        reference = build_statics(with_overrides(scenario, solver=scenario.planner.verify_with),
+                                  anatomy, tools)
+        result, verification = verify_plan(planner, result, reference,
+                                           scenario.planner.max_verify_rounds)
     plan = make_plan(scenario, anatomy, tools, statics, task, space, result)
+    if verification is not None:
+        plan.extra["verification"] = verification
     return PlanOutcome(scenario, anatomy, statics, task, space, result, plan,
                        scenario.planner.mode, scenario.planner.seed)
+
+
+def verify_plan(planner, result: PlanningResult, reference, max_rounds: int):
+    """Replays the plan with the `reference` statics, step by step from V(0) as the real wire
+    moves; the first move whose shape it puts more than AGREEMENT_M from the plan's (or that
+    it fails) is multi-stable: it is discarded from the tree and the search goes on, for at
+    most `max_rounds` rejected plans. Returns the last result and a record of the rounds."""
+    rounds, spent_s, agreed = [], 0.0, False
+    while result.reached and len(rounds) < max_rounds:
+        started = time.perf_counter()
+        path = result.path()
+        disagreement = first_disagreement(reference, path)
+        spent_s += time.perf_counter() - started
+        planner.pause(time.perf_counter() - started)
+        if disagreement is None:
+            agreed = True
+            break
+        k, why = disagreement
+        rounds.append({"step": k, "segments": list(path[k].segments),
+                       "rotation_deg": [round(math.degrees(t), 6)
+                                        for t in path[k].rotations_rad], "why": why})
+        if k == 0:  # V(0) itself: nothing to search around
+            break
+        planner.discard_move(path[k - 1].key, path[k].key)
+        result = planner.resume()
+    return result, {"solver": reference.solver_name, "agreed": agreed, "tolerance_mm": AGREEMENT_M / MM,
+                    "discarded_moves": rounds, "seconds": round(spent_s, 3)}
+
+
+def first_disagreement(reference, path) -> Optional[tuple[int, str]]:
+    """(step, why) of the first plan step the reference solver does not reproduce within
+    AGREEMENT_M at every node, each step moved to from its own previous shape; None if all
+    agree."""
+    previous = None
+    for k, node in enumerate(path):
+        r = reference.move(previous, list(node.segments), list(node.rotations_rad))
+        if not r.success:
+            return k, f"{reference.solver_name} failed: {r.status}"
+        n = max(node.segments) + 1
+        gap = float(np.max(np.linalg.norm(r.p_W[:n] - node.result.p_W[:n], axis=1)))
+        if gap > AGREEMENT_M:
+            return k, f"{reference.solver_name} lands {gap / MM:.3f} mm away"
+        previous = r
+    return None
 
 
 def _mm(v) -> list[float]:
@@ -163,7 +221,8 @@ def tree_dict(result: PlanningResult, plan: Plan) -> dict:
                    "rotation_deg": [round(math.degrees(t), 6) for t in n.rotations_rad],
                    "tip_mm": _mm(n.tip_W), "distance_mm": round(n.distance_m / MM, 6),
                    "penetration_mm": round(n.penetration_m / MM, 6),
-                   "on_path": n.index in path} for n in result.nodes],
+                   "on_path": n.index in path, "discarded": n.index in result.discarded}
+                  for n in result.nodes],
         "attempts": [{"parent": a.parent, "segments": list(a.segments),
                       "rotation_deg": [round(math.degrees(t), 6) for t in a.rotations_rad],
                       "accepted": a.accepted, "reason": a.reason, "node": a.node,
