@@ -397,6 +397,19 @@ def lagrangian_hessian(gamma, l, p, R, D, Jl, B, G, coef, w, diagonal, nodes, la
     return H
 
 
+@njit(cache=True)
+def symmetric_from_upper(H):
+    """The symmetric matrix whose upper triangle (row ≤ column) is H's (numpy's
+    triu(H) + triu(H, 1).T, without its masks: ~10x faster at 3M = 180)."""
+    n = H.shape[0]
+    S = np.empty((n, n))
+    for i in range(n):
+        for j in range(i, n):
+            S[i, j] = H[i, j]
+            S[j, i] = H[i, j]
+    return S
+
+
 # kinematics' Taylor coefficients in t = θ² (below t = 1e-2), for chain_poses.
 _POSE_SERIES_BELOW = 1e-2
 _SINC = np.array([1.0, -1 / 6, 1 / 120, -1 / 5040, 1 / 362880])

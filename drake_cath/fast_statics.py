@@ -169,7 +169,7 @@ class SqpSolver:
         if info == 0:
             return L, rho
         tried = rho
-        H = np.triu(H) + np.triu(H, 1).T  # the full matrix, for what follows
+        H = fk.symmetric_from_upper(H)  # the full matrix, for what follows
         if len(active):
             A = pt.jacobian(active, self.l)
             AtA = A.T @ A
