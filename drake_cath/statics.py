@@ -100,6 +100,7 @@ class TelescopingStatics:
         self.has_walls = not isinstance(self.lumen, FreeSpace)
         self.gravity_W = np.asarray(gravity_W, float)
         self.solver_name = solver
+        self._properties: dict = {}  # (id(tool), M, l) -> (tool, K, γ̄): _segment_properties
         # "fast" is drake_cath.fast_statics, with SNOPT as its fallback.
         self._solver = IpoptSolver() if solver == "ipopt" else SnoptSolver()
         if solver == "fast":
@@ -122,7 +123,7 @@ class TelescopingStatics:
         mass = np.zeros(M)
         radius = np.zeros(M + 1)
         for tool, m, theta in zip(self.tools, segments, rotations_rad):
-            K, rest = segment_properties(tool, m, self.l)
+            K, rest = self._segment_properties(tool, m)
             rest = rest @ rotation_about_z(theta).T
             stiffness[:m] += K
             moment[:m] += K * rest
@@ -139,6 +140,17 @@ class TelescopingStatics:
             force[segments[0]] += np.asarray(tip_force_W, float)
         return ChainProblem(segments, [float(t) for t in rotations_rad], stiffness.ravel(),
                             gamma_rest, elastic_offset, force, radius)
+
+    def _segment_properties(self, tool: ToolSpec, m: int):
+        """tools.segment_properties, remembered (read-only) per tool and insertion: a plan
+        asks for the same few hundred insertions a thousand times."""
+        key = (id(tool), m, self.l)
+        hit = self._properties.get(key)
+        if hit is None or hit[0] is not tool:
+            K, rest = segment_properties(tool, m, self.l)
+            K.flags.writeable = rest.flags.writeable = False
+            hit = self._properties[key] = (tool, K, rest)
+        return hit[1], hit[2]
 
     def chain(self, gamma) -> ChainState:
         return ChainState(gamma, self.l, self.p_WB, self.R_WB)
