@@ -223,17 +223,17 @@ class SqpSolver:
         if not pt.finite:
             return FastOutcome(pt.x, lam, False, "non-finite start", 0)
         for it in range(1, opts.max_iterations + 1):
-            rho = self._rho if np.any(lam > 0) else 0.0
+            rho = self._rho if (lam > 0).any() else 0.0
             H = self._hessian(pt, lam, rho)
             L, shift = self._factor(H, pt, lam, rho)
             p, lam_qp, Y, rows, Gd = self._solve_qp(pt, L, lam)
-            if not np.all(np.isfinite(p)) or not np.all(np.isfinite(lam_qp)):
+            if not (np.isfinite(p).all() and np.isfinite(lam_qp).all()):
                 return FastOutcome(pt.x, lam, False, "QP breakdown (non-finite step)", it)
             # Powell's penalty update: never below the multipliers (so the step descends on
             # the ℓ1 merit), but free to come down after a wild early iterate.
-            lam_max = 1.1 * float(np.max(lam_qp, initial=0.0)) + 1e-12
+            lam_max = 1.1 * float(lam_qp.max(initial=0.0)) + 1e-12
             nu = max(lam_max, 0.5 * (nu + lam_max))
-            step = float(np.max(np.abs(p), initial=0.0))
+            step = float(np.abs(p).max(initial=0.0))
             alpha = min(1.0, opts.max_step_rad / step) if step > 0 else 1.0
             slope = float(pt.grad @ p) - nu * pt.violation
             phi0 = pt.merit(nu)
@@ -254,9 +254,10 @@ class SqpSolver:
                 accepted = (new.finite and
                             new.merit(nu) <= phi0 + ARMIJO * alpha * slope + rounding)
             lam = lam + alpha * (lam_qp - lam) if alpha < 1.0 else lam_qp
-            self.trace.append((pt.f, pt.violation, step, alpha, shift, int(np.sum(lam_qp > 0))))
+            self.trace.append((pt.f, pt.violation, step, alpha, shift,
+                               int(np.count_nonzero(lam_qp > 0))))
             pt = new
-            active, exact = tuple(np.flatnonzero(lam_qp > 0)), shift >= 0.0
+            active, exact = np.flatnonzero(lam_qp > 0).tobytes(), shift >= 0.0
             if alpha == 1.0 and pt.violation <= opts.converged_violation:
                 quadratic = (previous is not None and previous[1] == active and previous[2]
                              and exact and step <= opts.quadratic_step_limit_rad
