@@ -201,10 +201,11 @@ class CompiledSmoothLumen:
         except (KeyError, TypeError):
             pass
         wrapped = cls._wrap(lumen)
-        try:
-            _WRAPPED[lumen] = wrapped
-        except TypeError:  # not weakly referenceable: wrapped again next time
-            pass
+        if wrapped is not lumen:  # (a value holding its key would keep it alive)
+            try:
+                _WRAPPED[lumen] = wrapped
+            except TypeError:  # not weakly referenceable: wrapped again next time
+                pass
         return wrapped
 
     @classmethod
