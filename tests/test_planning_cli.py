@@ -92,6 +92,24 @@ def test_a_fast_plan_replays_with_snopt_to_the_same_tips(tmp_path, straight_targ
     assert check["tip_error_mm"] == pytest.approx(plan.result["tip_error_mm"], abs=1e-3)
 
 
+def test_a_fast_plan_verified_by_snopt_records_the_agreement(tmp_path, straight_target_mm,
+                                                            capsys):
+    path = _scenario(tmp_path, target_mm=straight_target_mm, statics={"solver": "fast"},
+                     planner={"mode": "guided", "max_explored": 15, "verify_with": "snopt"})
+    out = tmp_path / "out"
+    assert main(["plan", "--scenario", str(path), "--out", str(out), "--no-viz"]) == 0
+    assert "every step reproduced" in capsys.readouterr().out
+    verification = read_plan(out / "plan.json").extra["verification"]
+    assert verification["solver"] == "snopt" and verification["agreed"] is True
+    assert verification["discarded_moves"] == [] and verification["tolerance_mm"] == 0.1
+
+
+def test_a_verifier_that_is_not_a_reference_solver_is_refused(tmp_path, capsys):
+    path = _scenario(tmp_path, planner={"mode": "guided", "verify_with": "fast"})
+    assert main(["plan", "--scenario", str(path), "--out", str(tmp_path / "o")]) == 2
+    assert "verify_with 'fast' is not a reference solver" in capsys.readouterr().err
+
+
 def test_paper_mode_same_seed_same_plan(tmp_path, straight_target_mm):
     plans = []
     for run in range(2):

@@ -155,7 +155,8 @@ def _summary(outcome, written, notes):
             ("reached", "yes" if r.reached else "NO"),
             ("tip error", f"{plan.result['tip_error_mm']:.2f} mm (tolerance "
                           f"{plan.goal['tolerance_mm']:.2f} mm)"),
-            ("explored configurations", f"{r.explored} ({len(r.nodes)} kept in the tree)"),
+            ("explored configurations", f"{r.explored} ({len(r.nodes) - len(r.discarded)} "
+                                        f"kept in the tree)"),
             ("planning time", f"{r.planning_s:.1f} s"),
             ("plan steps", f"{len(plan.steps)}"),
             ("max exact-mesh penetration", f"{plan.extra['max_penetration_mm']:.4f} mm"),

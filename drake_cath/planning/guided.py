@@ -182,7 +182,13 @@ class GuidedSearch(Planner):
             self._polished.add(self.goal.index)
 
     def on_discard(self):
+        """Every live node is queued again with fresh primitives: a move that was skipped
+        because its configuration was already in the tree (reached through the discarded
+        move) is open again. Moves already solved from a node are not solved again."""
         self._descended_to = math.inf
+        for node in self.nodes:
+            if self.live(node):
+                self._push(node, self._priority[node.index])
 
     def is_near(self, node: Node) -> bool:
         return node.distance_m < 2 * self.task.tolerance_m + \

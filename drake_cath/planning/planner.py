@@ -288,7 +288,7 @@ class Planner:
             if distance < self.task.tolerance_m and self.goal is None:
                 self.goal = node
         if self.progress is not None:
-            best = min((n.distance_m for n in self.nodes), default=math.inf)
+            best = min((n.distance_m for n in self.nodes if self.live(n)), default=math.inf)
             self.progress(len(self.attempts), self.max_explored, best)
         return node
 
