@@ -339,10 +339,11 @@ _KERNELS_LOADED = False
 
 
 def load_kernels(statics) -> None:
-    """Loads the compiled kernels from numba's on-disk cache and checks the compiled field
-    against the lumen's own (CompiledSmoothLumen.wrap), by one SQP solve of one segment: a
-    one-time cost per process (~0.5 s) that TelescopingStatics(solver="fast") pays when it
-    is built rather than the first solve of a plan."""
+    """Loads the compiled kernels from numba's on-disk cache (compiling them the first time)
+    and checks the compiled field against the lumen's own (CompiledSmoothLumen.wrap), by one
+    SQP solve and check of one segment: a one-time cost per process (~0.5 s) that
+    TelescopingStatics(solver="fast") pays when it is built rather than the first solve of
+    a plan."""
     global _KERNELS_LOADED
     CompiledSmoothLumen.wrap(statics.lumen)
     if _KERNELS_LOADED:
@@ -351,9 +352,11 @@ def load_kernels(statics) -> None:
     problem = statics.problem([1] * n, [0.0] * n)
     try:
         with _single_threaded_blas():
-            SqpSolver(statics, problem).solve(problem.gamma_rest.ravel())
+            out = SqpSolver(statics, problem).solve(problem.gamma_rest.ravel())
+        statics.make_result(problem, out.x, out.success, "", 0.0, solver="fast")
     except (FloatingPointError, np.linalg.LinAlgError, ValueError):
         pass  # loading, not solving, is the point
+    fk.symmetric_from_upper(np.eye(3))
     _KERNELS_LOADED = True
 
 
