@@ -235,3 +235,25 @@ def test_verification_with_snopt_accepts_the_fast_plan_it_reproduces():
     assert record["solver"] == "snopt"
     assert record["agreed"] and record["discarded_moves"] == []
     assert result is first
+
+
+def test_a_leading_tool_off_the_route_counts_against_the_configuration():
+    """h with a catheter (tool 1) leading the wire (tool 0) by 12 segments. A field that is
+    the distance along x (a test stand-in for the geodesic) puts the catheter's tip on the
+    route ahead of the wire (smaller g) or off it (larger g)."""
+    from types import SimpleNamespace
+    statics, task, space = _torus_case()
+    along_x = lambda p: np.asarray(p)[:, 0]  # noqa: E731
+    planner = GuidedSearch(statics, task, space, geodesic=along_x)
+
+    def node(g_wire, g_catheter):
+        p_W = np.zeros((31, 3))
+        p_W[18, 0], p_W[30, 0] = g_wire, g_catheter
+        return SimpleNamespace(segments=(18, 30), result=SimpleNamespace(p_W=p_W),
+                               tip_W=p_W[18])
+
+    lag_cost = 0.5 * 12 * L
+    on_route = node(g_wire=0.030, g_catheter=0.020)
+    assert planner.heuristic(on_route) == pytest.approx(min(0.030, 0.020 + lag_cost))
+    off_route = node(g_wire=0.020, g_catheter=0.034)
+    assert planner.heuristic(off_route) == pytest.approx(0.034 + lag_cost)

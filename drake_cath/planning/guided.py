@@ -11,9 +11,13 @@ same, guided by the in-lumen geodesic distance g, which the anatomy alone define
 - Priority h = g(leading tip) + ½·lag: the leading tip (of whichever tool is inserted
   furthest) opens the route, and the innermost tool, `lag` behind it along the tools, must
   still follow. The ½ makes advancing the set together best, a leading catheter alone next
-  and the wire alone last while it is inside the catheter. h is never more than g(tip) of
-  the innermost tool itself (near the goal a catheter may lead past the target); with one
-  tool h = g(tip).
+  and the wire alone last while it is inside the catheter. On the route h is never more
+  than g(tip) of the innermost tool itself (near the goal a catheter may lead past the
+  target). A leading tool whose own tip is farther from the target along the lumen than the
+  innermost tip has left the route (into the LSA, say): then h = g(leading tip) + ½·lag, so
+  its lead counts against it. Without that, every move of a stray catheter ties with the
+  wire's g and the search sweeps them all: on the default arch ~110 configurations at the
+  LSA. With one tool h = g(tip).
 - Primitives, tried lazily one solve at a time in the order a clinician would: advance the
   actuated tools together (a leading catheter keeps its lead), advance each alone
   (innermost first), rotate the leading pre-bent tool by ±Δθ (first the way that swings
@@ -92,9 +96,14 @@ class GuidedSearch(Planner):
             return d if math.isfinite(d) else 1e3 + float(np.linalg.norm(p_W -
                                                                           self.task.p_W_target))
         lead = max(node.segments)
-        following = g(node.result.p_W[lead]) + LAG_WEIGHT * (lead - node.segments[0]) * \
-            self.statics.l
-        return min(g(node.tip_W), following) if lead > node.segments[0] else following
+        g_lead, g_tip = g(node.result.p_W[lead]), g(node.tip_W)
+        following = g_lead + LAG_WEIGHT * (lead - node.segments[0]) * self.statics.l
+        if lead == node.segments[0]:
+            return following
+        # A leading tool whose tip is farther from the target along the lumen than the
+        # innermost tip has left the route (into a side branch or back down the aorta): its
+        # lead is a cost. On the route (or past the target, near the goal) it is not.
+        return following if g_lead > g_tip else min(g_tip, following)
 
     def primitives(self, node: Node):
         """(configuration, is_rotation) reachable by one primitive, in the order tried."""
