@@ -72,6 +72,10 @@ DESCENT_ROTATION_LIMIT_RAD = 2 * math.pi
 # Past the goal, a move must bring the tip this fraction of ε closer to count: the margin
 # gained by smaller steps is below the model's own error, and each costs a solve.
 POLISH_MIN_GAIN = 0.01
+# The polish stops once the tip is within this fraction of ε: half the goal ball is then
+# margin on every side, against the anatomy's motion and the model's error. Deeper in, each
+# further 0.1 mm costs a full pattern of solves (on the default arch a third of the plan's).
+POLISH_TARGET = 0.5
 
 
 class GuidedSearch(Planner):
@@ -204,18 +208,20 @@ class GuidedSearch(Planner):
             self.space.step_segments * self.statics.l
 
     def polish(self):
-        """Once the goal is reached, the descent goes on from the goal node until no move
-        brings the tip POLISH_MIN_GAIN·ε closer (within the budgets): the plan then ends as
-        deep inside the goal ball as these moves allow, which is margin against the
-        anatomy's motion and the model's error, not only a tip that scraped in at ε."""
+        """Once the goal is reached, the descent goes on from the goal node until the tip is
+        within POLISH_TARGET·ε or no move brings it POLISH_MIN_GAIN·ε closer (within the
+        budgets): the plan then ends inside the goal ball with margin against the anatomy's
+        motion and the model's error, not with a tip that scraped in at ε."""
         reached = self.goal
-        end = self.descend(reached, stop_at_goal=False,
-                           min_gain_m=POLISH_MIN_GAIN * self.task.tolerance_m)
+        tolerance = self.task.tolerance_m
+        end = self.descend(reached, stop_at_goal=False, min_gain_m=POLISH_MIN_GAIN * tolerance,
+                           stop_within_m=POLISH_TARGET * tolerance)
         self._polished.add(reached.index)
         if end.distance_m < reached.distance_m:
             self.goal = end
 
-    def descend(self, node: Node, stop_at_goal: bool = True, min_gain_m: float = 0.0) -> Node:
+    def descend(self, node: Node, stop_at_goal: bool = True, min_gain_m: float = 0.0,
+                stop_within_m: float = 0.0) -> Node:
         """Pattern search on the tip's distance to the target from a new best node near it:
         single-segment insertions and retractions of each actuated tool and turns of each
         pre-bent one, moving to the first child that is closer; when none is, the turn
@@ -231,7 +237,8 @@ class GuidedSearch(Planner):
         def budget_left():
             return self.budget_left() if stop_at_goal else self.within_budget()
 
-        while budget_left() and turn >= finest * (1 - 1e-9):
+        while budget_left() and turn >= finest * (1 - 1e-9) and \
+                current.distance_m >= stop_within_m:
             segments, rotations = list(current.segments), list(current.rotations_rad)
             moves = []
             for j in space.actuated:

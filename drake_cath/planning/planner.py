@@ -343,10 +343,12 @@ class Planner:
         """Greedily replaces a stretch of the path by one primitive-sized move (each tool's
         insertion and rotation change by at most ΔM and Δθ) that lands on the same shape as
         the stretch's end (within SAME_SHAPE_M at every node): from the same state the rest
-        of the plan moves the same way. The shortened plan is then re-solved from V(0) once
+        of the plan moves the same way. The shortened plan is then re-solved once from its
+        first shortcut on (before it, it is the tree path, each node solved from its parent)
         and kept only if it still avoids every region and ends within ε; else the tree path
         stands."""
         nodes, solves, i = list(path), 0, 0
+        first_cut = None
         while i < len(nodes) - 2 and self.elapsed_s() < self.time_budget_s and \
                 solves < len(self.attempts):
             for j in range(len(nodes) - 1, i + 1, -1):
@@ -357,15 +359,17 @@ class Planner:
                 if edge is not None and np.max(np.abs(edge[0].result.p_W -
                                                       nodes[j].result.p_W)) <= SAME_SHAPE_M:
                     nodes = nodes[: i + 1] + nodes[j:]
+                    first_cut = i if first_cut is None else first_cut
                     break
             i += 1
-        if len(nodes) == len(path):
+        if first_cut is None:
             return path, solves
-        replayed, cost = self.replay_from(nodes[0], [n.key for n in nodes[1:]])
+        replayed, cost = self.replay_from(nodes[first_cut],
+                                          [n.key for n in nodes[first_cut + 1:]])
         solves += cost
         if replayed is None or replayed[-1].distance_m >= self.task.tolerance_m:
             return path, solves
-        return [nodes[0]] + replayed, solves
+        return nodes[: first_cut + 1] + replayed, solves
 
     def plan(self) -> PlanningResult:
         self._start = time.perf_counter()
