@@ -90,11 +90,28 @@ def test_geodesic_distance_follows_the_torus():
     assert g > 1.3 * np.linalg.norm(statics.p_WB - task.p_W_target)
 
 
-def test_guided_reaches_target_and_replay_reproduces_tips():
-    # Pushed round the bend, the wire rides the outer wall: the target lies on that side.
+def _guided_on_the_outer_wall(max_explored, solver=None):
+    """A guided planner for a target 35° round the torus, 2.5 mm outward of its centreline:
+    pushed round the bend, the wire rides the outer wall."""
     statics, task, space = _torus_case(target_angle_deg=35.0, target_offset=2.5 * MM)
-    planner = GuidedSearch(statics, task, space, max_explored=40,
-                           geodesic=_torus_geodesic(task, statics))
+    if solver is not None:
+        statics = TelescopingStatics(statics.tools, L, statics.p_WB, statics.R_WB,
+                                     statics.lumen, solver=solver)
+    return GuidedSearch(statics, task, space, max_explored=max_explored,
+                        geodesic=_torus_geodesic(task, statics))
+
+
+def _replay_gap_m(statics, path) -> float:
+    """The largest tip distance between the path's nodes and a replay of its steps."""
+    replay = replay_steps(statics, [n.segments for n in path], [n.rotations_rad for n in path])
+    assert all(r.success for r in replay)
+    tips = np.array([r.p_tip_W for r in replay])
+    return float(np.max(np.linalg.norm(tips - np.array([n.tip_W for n in path]), axis=1)))
+
+
+def test_guided_reaches_target_and_replay_reproduces_tips():
+    planner = _guided_on_the_outer_wall(max_explored=40)
+    statics, task = planner.statics, planner.task
     result = planner.plan()
     assert result.reached, result.stop_reason
     path = result.path()
@@ -104,10 +121,7 @@ def test_guided_reaches_target_and_replay_reproduces_tips():
     for a, b in zip(path, path[1:]):
         assert planner.within_one_step(a, b) and a.key != b.key
     # The shapes along the path are those of a sequential replay from V(0).
-    replay = replay_steps(statics, [n.segments for n in path], [n.rotations_rad for n in path])
-    assert all(r.success for r in replay)
-    tips = np.array([r.p_tip_W for r in replay])
-    assert np.max(np.linalg.norm(tips - np.array([n.tip_W for n in path]), axis=1)) < 0.1 * MM
+    assert _replay_gap_m(statics, path) < 0.1 * MM
     # A torus pushes the wire against its outer wall: the plan is contact-aware.
     assert max(len(n.result.contact_nodes) for n in path) > 0
     assert max(n.penetration_m for n in path) <= 0.05 * MM
@@ -165,15 +179,12 @@ def test_descent_places_the_tip_between_the_lattice_turns():
     assert abs(math.degrees(goal.rotations_rad[0]) - 47.0) <= 1.25
 
 
-def _tree_path_moves(result, node):
-    chain = result.path(node)
-    return list(zip((n.key for n in chain), (n.key for n in chain[1:])))
+def _moves(path):
+    return list(zip((n.key for n in path), (n.key for n in path[1:])))
 
 
 def test_a_discarded_move_is_never_taken_again_and_the_search_goes_on():
-    statics, task, space = _torus_case(target_angle_deg=35.0, target_offset=2.5 * MM)
-    planner = GuidedSearch(statics, task, space, max_explored=150,
-                           geodesic=_torus_geodesic(task, statics))
+    planner = _guided_on_the_outer_wall(max_explored=150)
     first = planner.plan()
     assert first.reached, first.stop_reason
     path = first.path()
@@ -181,16 +192,12 @@ def test_a_discarded_move_is_never_taken_again_and_the_search_goes_on():
     planner.discard_move(*banned)
     second = planner.resume()
     assert second.reached, second.stop_reason
-    moves = list(zip((n.key for n in second.path()), (n.key for n in second.path()[1:])))
-    assert banned not in moves
+    assert banned not in _moves(second.path())
     # Exactly the tree nodes whose tree path takes the banned move are discarded.
     for n in second.nodes:
-        assert (n.index in second.discarded) == (banned in _tree_path_moves(second, n))
+        assert (n.index in second.discarded) == (banned in _moves(second.path(n)))
     assert second.goal.index not in second.discarded
-    replay = replay_steps(statics, [n.segments for n in second.path()],
-                          [n.rotations_rad for n in second.path()])
-    tips = np.array([r.p_tip_W for r in replay])
-    assert np.max(np.linalg.norm(tips - [n.tip_W for n in second.path()], axis=1)) < 0.1 * MM
+    assert _replay_gap_m(planner.statics, second.path()) < 0.1 * MM
 
 
 class _ShiftedReference:
@@ -209,13 +216,11 @@ class _ShiftedReference:
 
 def test_verification_discards_the_move_the_reference_does_not_reproduce():
     from drake_cath.planning.run import verify_plan
-    statics, task, space = _torus_case(target_angle_deg=35.0, target_offset=2.5 * MM)
-    planner = GuidedSearch(statics, task, space, max_explored=150,
-                           geodesic=_torus_geodesic(task, statics))
+    planner = _guided_on_the_outer_wall(max_explored=150)
     first = planner.plan()
     path = first.path()
     k = len(path) // 2
-    reference = _ShiftedReference(statics, path[k].key)
+    reference = _ShiftedReference(planner.statics, path[k].key)
     result, record = verify_plan(planner, first, reference, max_rounds=4)
     assert record["discarded_moves"][0]["step"] == k
     assert record["agreed"] and result.reached
@@ -224,13 +229,10 @@ def test_verification_discards_the_move_the_reference_does_not_reproduce():
 
 def test_verification_with_snopt_accepts_the_fast_plan_it_reproduces():
     from drake_cath.planning.run import verify_plan
-    reference, task, space = _torus_case(target_angle_deg=35.0, target_offset=2.5 * MM)
-    fast = TelescopingStatics(reference.tools, L, reference.p_WB, reference.R_WB,
-                              reference.lumen, solver="fast")
-    planner = GuidedSearch(fast, task, space, max_explored=40,
-                           geodesic=_torus_geodesic(task, fast))
+    planner = _guided_on_the_outer_wall(max_explored=40, solver="fast")
     first = planner.plan()
     assert first.reached, first.stop_reason
+    reference = _guided_on_the_outer_wall(max_explored=1).statics  # SNOPT
     result, record = verify_plan(planner, first, reference, max_rounds=2)
     assert record["solver"] == "snopt"
     assert record["agreed"] and record["discarded_moves"] == []
