@@ -27,5 +27,8 @@ planner:
   step_segments: null
   step_rotation_deg: null
   actuated_tools: [radifocus_glidewire_035, vertebral_catheter_5f]
+  # snopt: SNOPT must reproduce every step, or the move is discarded as multi-stable and
+  # the search goes on (README, Planning). Off by default: it adds SNOPT's replay time.
+  verify_with: null
 statics:
   solver: fast  # the SQP path (drake_cath.fast_statics); snopt and ipopt are the references
