@@ -123,8 +123,9 @@ def verify_plan(planner, result: PlanningResult, reference, max_rounds: int):
         started = time.perf_counter()
         path = result.path()
         disagreement = first_disagreement(reference, path)
-        spent_s += time.perf_counter() - started
-        planner.pause(time.perf_counter() - started)
+        replay_s = time.perf_counter() - started
+        spent_s += replay_s
+        planner.pause(replay_s)
         if disagreement is None:
             agreed = True
             break
@@ -136,8 +137,9 @@ def verify_plan(planner, result: PlanningResult, reference, max_rounds: int):
             break
         planner.discard_move(path[k - 1].key, path[k].key)
         result = planner.resume()
-    return result, {"solver": reference.solver_name, "agreed": agreed, "tolerance_mm": AGREEMENT_M / MM,
-                    "discarded_moves": rounds, "seconds": round(spent_s, 3)}
+    return result, {"solver": reference.solver_name, "agreed": agreed,
+                    "tolerance_mm": AGREEMENT_M / MM, "discarded_moves": rounds,
+                    "seconds": round(spent_s, 3)}
 
 
 def first_disagreement(reference, path) -> Optional[tuple[int, str]]:
