@@ -15,7 +15,7 @@ shape penetrating the wall by more than MAX_PENETRATION_M (the solver sees a smo
 import dataclasses
 import math
 import time
-from typing import Callable, Optional, Sequence
+from typing import Callable, Iterator, Optional, Sequence
 
 import numpy as np
 
@@ -423,12 +423,17 @@ def replay_steps(statics: TelescopingStatics, segments: Sequence[Sequence[int]],
                  rotations_rad: Sequence[Sequence[float]]) -> list[StaticsResult]:
     """Solves a sequence of configurations as the real wire sees them: V(0) cold, then each
     step moved to quasi-statically from the previous step's shape (statics.move, the same
-    rule as DIR_KIN)."""
-    results, previous = [], None
+    rule as DIR_KIN); up to and including the first step that fails."""
+    return list(iter_replay(statics, segments, rotations_rad))
+
+
+def iter_replay(statics: TelescopingStatics, segments: Sequence[Sequence[int]],
+                rotations_rad: Sequence[Sequence[float]]) -> Iterator[StaticsResult]:
+    """replay_steps one step at a time, for a caller that may stop early."""
+    previous = None
     for m, theta in zip(segments, rotations_rad):
         result = statics.move(previous, list(m), list(theta))
-        results.append(result)
+        yield result
         if not result.success:
-            break
+            return
         previous = result
-    return results

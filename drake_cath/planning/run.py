@@ -19,7 +19,7 @@ import numpy as np
 import drake_cath
 from drake_cath.planning.plan_file import Plan, PlanStep
 from drake_cath.planning.planner import (MAX_PENETRATION_M, PlanningResult, SearchSpace, Task,
-                                         replay_steps)
+                                         iter_replay, replay_steps)
 from drake_cath.scenario import Scenario, build_statics
 
 MM = 1e-3
@@ -146,16 +146,14 @@ def first_disagreement(reference, path) -> Optional[tuple[int, str]]:
     """(step, why) of the first plan step the reference solver does not reproduce within
     AGREEMENT_M at every node, each step moved to from its own previous shape; None if all
     agree."""
-    previous = None
-    for k, node in enumerate(path):
-        r = reference.move(previous, list(node.segments), list(node.rotations_rad))
+    replay = iter_replay(reference, [n.segments for n in path], [n.rotations_rad for n in path])
+    for k, (node, r) in enumerate(zip(path, replay)):
         if not r.success:
             return k, f"{reference.solver_name} failed: {r.status}"
         n = max(node.segments) + 1
         gap = float(np.max(np.linalg.norm(r.p_W[:n] - node.result.p_W[:n], axis=1)))
         if gap > AGREEMENT_M:
             return k, f"{reference.solver_name} lands {gap / MM:.3f} mm away"
-        previous = r
     return None
 
 
