@@ -337,36 +337,50 @@ class Planner:
         return out, len(keys)
 
     def shortcut(self, path: list[Node]) -> tuple[list[Node], int]:
-        """Greedily replaces a stretch of the path by one primitive-sized move (each tool's
-        insertion and rotation change by at most ΔM and Δθ) that lands on the same shape as
-        the stretch's end (within SAME_SHAPE_M at every node): from the same state the rest
-        of the plan moves the same way. The shortened plan is then re-solved once from its
-        first shortcut on (before it, it is the tree path, each node solved from its parent)
-        and kept only if it still avoids every region and ends within ε; else the tree path
-        stands."""
-        nodes, solves, i = list(path), 0, 0
-        first_cut = None
-        while i < len(nodes) - 2 and self.elapsed_s() < self.time_budget_s and \
-                solves < len(self.attempts):
-            for j in range(len(nodes) - 1, i + 1, -1):
-                if not self.within_one_step(nodes[i], nodes[j]):
-                    continue
-                edge, cost = self.replay_from(nodes[i], [nodes[j].key])
+        """Walks the tree path as the real tools would move, greedily replacing a stretch of
+        it by one primitive-sized move (each tool's insertion and rotation change by at most
+        ΔM and Δθ) that lands on the same shape as the stretch's end (within SAME_SHAPE_M at
+        every node): from the same state the rest of the plan moves the same way. Every
+        move is solved from the shape the walk has reached, so after the first cut the rest
+        of the plan is re-solved as it goes (before it, it is the tree path, each node solved
+        from its parent). The shortened plan is kept only if every move of it avoids every
+        region and it ends within ε; else the tree path stands."""
+        plan, solves, i, cut = [path[0]], 0, 0, False
+        while i < len(path) - 1:
+            if self.elapsed_s() < self.time_budget_s and solves < len(self.attempts):
+                jump, cost = self._farthest_cut(path, i, plan[-1])
                 solves += cost
-                if edge is not None and np.max(np.abs(edge[0].result.p_W -
-                                                      nodes[j].result.p_W)) <= SAME_SHAPE_M:
-                    nodes = nodes[: i + 1] + nodes[j:]
-                    first_cut = i if first_cut is None else first_cut
-                    break
+                if jump is not None:
+                    i, cut = jump[0], True
+                    plan.append(jump[1])
+                    continue
+            if not cut:
+                plan.append(path[i + 1])
+            else:
+                step, cost = self.replay_from(plan[-1], [path[i + 1].key])
+                solves += cost
+                if step is None:
+                    return path, solves
+                plan.append(step[0])
             i += 1
-        if first_cut is None:
+        if not cut or plan[-1].distance_m >= self.task.tolerance_m:
             return path, solves
-        replayed, cost = self.replay_from(nodes[first_cut],
-                                          [n.key for n in nodes[first_cut + 1:]])
-        solves += cost
-        if replayed is None or replayed[-1].distance_m >= self.task.tolerance_m:
-            return path, solves
-        return nodes[: first_cut + 1] + replayed, solves
+        return plan, solves
+
+    def _farthest_cut(self, path: list[Node], i: int, at: Node):
+        """((j, the node moved to), solves) for the farthest path[j], j ≥ i + 2, one move
+        from path[i] that lands on path[j]'s shape when moved to from `at`'s; (None, solves)
+        if there is none."""
+        solves = 0
+        for j in range(len(path) - 1, i + 1, -1):
+            if not self.within_one_step(path[i], path[j]):
+                continue
+            edge, cost = self.replay_from(at, [path[j].key])
+            solves += cost
+            if edge is not None and np.max(np.abs(edge[0].result.p_W -
+                                                  path[j].result.p_W)) <= SAME_SHAPE_M:
+                return (j, edge[0]), solves
+        return None, solves
 
     def plan(self) -> PlanningResult:
         self._start = time.perf_counter()
