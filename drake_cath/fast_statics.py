@@ -259,7 +259,11 @@ class SqpSolver:
                 new = _Point(self, pt.x + alpha * p)
                 accepted = (new.finite and
                             new.merit(nu) <= phi0 + ARMIJO * alpha * slope + rounding)
-            lam = lam + alpha * (lam_qp - lam) if alpha < 1.0 else lam_qp
+            # The QP's multipliers whatever the step length: with λ + α(λ_QP - λ) a contact
+            # the QP has released kept most of its λ through the short steps of a snap, and
+            # with it its wall curvature in the next Hessian, which made that Hessian
+            # indefinite (default plan: 283 -> 172 eigenvalue flips, bovine 1290 -> 400).
+            lam = lam_qp
             self.trace.append((pt.f, pt.violation, step, alpha, shift,
                                int(np.count_nonzero(lam_qp > 0))))
             pt = new
