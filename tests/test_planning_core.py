@@ -223,7 +223,7 @@ def test_verification_discards_the_move_the_reference_does_not_reproduce():
     reference = _ShiftedReference(planner.statics, path[k].key)
     result, record = verify_plan(planner, first, reference, max_rounds=4)
     assert record["discarded_moves"][0]["step"] == k
-    assert record["agreed"] and result.reached
+    assert record["agreed"] and result.reached and record["plans_replayed"] == 2
     assert path[k].key not in [n.key for n in result.path()]
 
 
@@ -236,7 +236,18 @@ def test_verification_with_snopt_accepts_the_fast_plan_it_reproduces():
     result, record = verify_plan(planner, first, reference, max_rounds=2)
     assert record["solver"] == "snopt"
     assert record["agreed"] and record["discarded_moves"] == []
-    assert result is first
+    assert record["plans_replayed"] == 1 and result is first
+
+
+def test_verification_of_a_search_that_did_not_reach_says_it_did_not_run():
+    from drake_cath.planning.cli import _verification_note
+    from drake_cath.planning.run import verify_plan
+    planner = _guided_on_the_outer_wall(max_explored=1)
+    first = planner.plan()
+    assert not first.reached
+    _, record = verify_plan(planner, first, planner.statics, max_rounds=2)
+    assert record["plans_replayed"] == 0 and not record["agreed"]
+    assert "not run" in _verification_note(record)
 
 
 def test_a_leading_tool_off_the_route_counts_against_the_configuration():

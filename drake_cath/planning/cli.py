@@ -110,6 +110,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _verification_note(v: dict) -> str:
+    if v.get("plans_replayed", 1) == 0:
+        return f"{v['solver']} verification: not run, no plan reached the goal"
     state = "every step reproduced" if v["agreed"] else "NOT reproduced"
     return (f"{v['solver']} verification: {state} within {v['tolerance_mm']:g} mm; "
             f"{len(v['discarded_moves'])} multi-stable move(s) discarded, {v['seconds']:.1f} s")
