@@ -120,8 +120,9 @@ def test_guided_reaches_target_and_replay_reproduces_tips():
     # Every step of the (shortcut) plan is one primitive-sized move.
     for a, b in zip(path, path[1:]):
         assert planner.within_one_step(a, b) and a.key != b.key
-    # The shapes along the path are those of a sequential replay from V(0).
-    assert _replay_gap_m(statics, path) < 0.1 * MM
+    # The shapes along the path are those of a sequential replay from V(0): the shortcut
+    # solves every move from the shape its walk has reached, as the replay does.
+    assert _replay_gap_m(statics, path) < 1e-9
     # A torus pushes the wire against its outer wall: the plan is contact-aware.
     assert max(len(n.result.contact_nodes) for n in path) > 0
     assert max(n.penetration_m for n in path) <= 0.05 * MM

@@ -2,9 +2,10 @@
 SNOPT and, where it exists, the fast solver. Planning time, explored configurations and
 success per case, and ratios to the baseline (paper mode, SNOPT) measured in the same run.
 
-Planning runs are long (each explored configuration is a statics solve), so each case is
-planned `--plan-repeats` times (default 1, after an untimed warm-up) and the median taken; a seeded paper-mode run and
-a guided run are deterministic, so repeats only measure time.
+Each case is planned after an untimed warm-up, and the median of its runs taken. A SNOPT
+plan takes minutes (each explored configuration is a statics solve), so it is planned once;
+a fast plan takes seconds and is planned `--repeats` times (5 by default). A seeded
+paper-mode run and a guided run are deterministic, so repeats only measure time.
 """
 
 import statistics
@@ -33,7 +34,7 @@ def _fast_available() -> bool:
 
 def run(args) -> dict:
     scenario = load_scenario(getattr(args, "scenario", None) or SCENARIO)
-    repeats = max(1, int(getattr(args, "plan_repeats", 1) or 1))
+    fast_repeats = max(1, int(getattr(args, "repeats", 5) or 1))
     anatomy = load_scenario_anatomy(scenario)
     solvers = ["snopt"] + (["fast"] if _fast_available() else [])
     cases = {}
@@ -45,6 +46,7 @@ def run(args) -> dict:
             # Planning time is what is measured: the scenario's verification is left out.
             s = with_overrides(scenario, mode=mode, solver=solver, verify_with="none",
                                max_explored=PAPER_BUDGET if mode == "paper" else None)
+            repeats = fast_repeats if solver == "fast" else 1
             times, outcome = [], None
             for _ in range(repeats):
                 outcome = plan_scenario(s, anatomy)
@@ -53,7 +55,8 @@ def run(args) -> dict:
             cases[f"{mode}_{solver}"] = {
                 "planning_s": statistics.median(times), "explored": r.explored,
                 "reached": r.reached, "tip_error_mm": outcome.plan.result["tip_error_mm"],
-                "plan_steps": len(outcome.plan.steps), "repeats": repeats}
+                "plan_steps": len(outcome.plan.steps), "repeats": repeats,
+                "planning_s_range": [min(times), max(times)]}
     base = cases["paper_snopt"]["planning_s"]
     for name, row in cases.items():
         row["ratio"] = row["planning_s"] / base if base > 0 else float("nan")
