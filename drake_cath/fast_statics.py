@@ -27,6 +27,7 @@ MathematicalProgram; the result says so ("fast->snopt"). A base outside the lume
 than a segment length is refused outright: no shape can satisfy the wall there.
 """
 
+import contextlib
 import dataclasses
 import math
 import time
@@ -78,15 +79,26 @@ class FastOutcome:
 
 
 _CONTROLLER = None
+_BLAS_LIMIT_DEPTH = 0
 
 
+@contextlib.contextmanager
 def _single_threaded_blas():
-    """OpenBLAS threads on these small matrices cost ~10x on 2 busy cores."""
-    global _CONTROLLER
+    """OpenBLAS threads on these small matrices cost ~10x on 2 busy cores. Setting the limit
+    costs ~50 µs (threadpoolctl inspects the loaded libraries), so nested uses (the solves of
+    a cold insertion) set it once."""
+    global _CONTROLLER, _BLAS_LIMIT_DEPTH
     if _CONTROLLER is None:
         from threadpoolctl import ThreadpoolController
         _CONTROLLER = ThreadpoolController()
-    return _CONTROLLER.limit(limits=1, user_api="blas")
+    limit = (_CONTROLLER.limit(limits=1, user_api="blas") if _BLAS_LIMIT_DEPTH == 0 else
+             contextlib.nullcontext())
+    _BLAS_LIMIT_DEPTH += 1
+    try:
+        with limit:
+            yield
+    finally:
+        _BLAS_LIMIT_DEPTH -= 1
 
 
 class _Point:
@@ -391,7 +403,8 @@ def solve_fast(statics, problem, warm_start, start_time: float,
         return statics.make_result(problem, guess, False, refusal,
                                    time.perf_counter() - start_time, solver="fast")
     if warm_start is None:
-        inserted = _solve_cold_by_insertion(statics, problem, start_time, options)
+        with _single_threaded_blas():
+            inserted = _solve_cold_by_insertion(statics, problem, start_time, options)
         if inserted is not None:
             return inserted
     out = _run_sqp(statics, problem, guess, warm_start, options)

@@ -1,7 +1,8 @@
 """The fast path's cheaper checks give the numbers of the ones they replace: make_result's
 compiled re-evaluation (fast_kernels.chain_poses and the compiled field) against numpy's
 ChainState and the lumen's own field, the partial eigenvalue flip against a full
-eigendecomposition, and the screened exact-mesh penetration against querying every node."""
+eigendecomposition, and the screened exact-mesh penetration against querying every node.
+The BLAS thread limit, set once for nested solves, holds inside them and is restored after."""
 
 from pathlib import Path
 
@@ -110,3 +111,19 @@ def test_screened_penetration_is_the_full_query_with_fewer_queries():
         assert screen(p, radius) == expected
         total += len(p)
     assert sum(asked) < 0.6 * total
+
+
+def test_nested_single_threaded_blas_keeps_the_limit_inside_and_restores_it():
+    from threadpoolctl import threadpool_info
+
+    from drake_cath.fast_statics import _single_threaded_blas
+
+    def blas_threads():
+        return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+    before = blas_threads()
+    with _single_threaded_blas():
+        with _single_threaded_blas():
+            assert set(blas_threads()) == {1}
+        assert set(blas_threads()) == {1}  # leaving the inner use keeps the outer's limit
+    assert blas_threads() == before
