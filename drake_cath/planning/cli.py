@@ -110,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _verification_note(v: dict) -> str:
-    if v.get("plans_replayed", 1) == 0:
+    if v["plans_replayed"] == 0:
         return f"{v['solver']} verification: not run, no plan reached the goal"
     state = "every step reproduced" if v["agreed"] else "NOT reproduced"
     return (f"{v['solver']} verification: {state} within {v['tolerance_mm']:g} mm; "

@@ -155,9 +155,8 @@ def verify_plan(planner, result: PlanningResult, reference, max_rounds: int):
     moves; the first move whose shape it puts more than AGREEMENT_M from the plan's (or that
     it fails) is multi-stable: it is discarded from the tree and the search goes on, for at
     most `max_rounds` rejected plans. Returns the last result and a record of the rounds."""
-    rounds, spent_s, agreed, replayed = [], 0.0, False, 0
+    rounds, spent_s, agreed = [], 0.0, False
     while result.reached and len(rounds) < max_rounds:
-        replayed += 1
         started = time.perf_counter()
         path = result.path()
         disagreement = first_disagreement(reference, path)
@@ -176,7 +175,8 @@ def verify_plan(planner, result: PlanningResult, reference, max_rounds: int):
         planner.discard_move(path[k - 1].key, path[k].key)
         result = planner.resume()
     return result, {"solver": reference.solver_name, "agreed": agreed,
-                    "tolerance_mm": AGREEMENT_M / MM, "plans_replayed": replayed,
+                    # Each replay either agreed (the last) or discarded a move.
+                    "tolerance_mm": AGREEMENT_M / MM, "plans_replayed": len(rounds) + agreed,
                     "discarded_moves": rounds, "seconds": round(spent_s, 3)}
 
 
