@@ -12,10 +12,10 @@ import platform
 import sys
 
 SUITES = {
-    "statics": "drake_cath.statics_bench",
-    "sdf": "drake_cath.anatomy.sdf_bench",
-    "plan": "drake_cath.planning.plan_bench",
-    "study": "drake_cath.study_bench",
+    "statics": "drake_cath.statics.bench",
+    "sdf": "drake_cath.anatomy.bench",
+    "plan": "drake_cath.planning.bench",
+    "study": "drake_cath.study.bench",
 }
 
 

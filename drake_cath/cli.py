@@ -5,14 +5,14 @@ import argparse
 import importlib
 import sys
 
-from drake_cath.errors import DrakeCathError
+from drake_cath.core.errors import DrakeCathError
 
 COMMAND_MODULES = (
-    "drake_cath.validation",
+    "drake_cath.statics.validation",
     "drake_cath.anatomy.cli",
     "drake_cath.planning.cli",
     "drake_cath.actuation.cli",
-    "drake_cath.study",
+    "drake_cath.study.cli",
     "drake_cath.bench",
 )
 

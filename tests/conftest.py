@@ -22,7 +22,7 @@ ARCH = REPO / "models" / "anatomy" / "arch_type1.yaml"
 class StraightUp:
     scenario: Path  # the scenario YAML
     plan_path: Path
-    plan: object  # drake_cath.planning.plan_file.Plan
+    plan: object  # drake_cath.core.plan_file.Plan
     start_mm: np.ndarray  # arch_type1.yaml start.point (W = A for the bundled arches)
     target_mm: np.ndarray
     tolerance_mm: float
@@ -56,7 +56,7 @@ statics: {{solver: snopt}}
 @pytest.fixture(scope="session")
 def straight_up(tmp_path_factory) -> StraightUp:
     from drake_cath.planning.run import plan_scenario
-    from drake_cath.scenario import load_scenario
+    from drake_cath.planning.scenario import load_scenario
     folder = tmp_path_factory.mktemp("straight_up")
     scenario = folder / "straight_up.yaml"
     scenario.write_text(straight_up_scenario())

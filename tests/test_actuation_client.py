@@ -10,7 +10,7 @@ from drake_cath.actuation.grbl_codes import (ALARM_MEANINGS, ERROR_MEANINGS, Grb
                                              GrblError, GrblNoBanner)
 from drake_cath.actuation.mechanism import load_mechanism
 from drake_cath.actuation.simulator import BANNER, SimulatedGrblController, SimulatorFaults
-from drake_cath.errors import ActuationError
+from drake_cath.core.errors import ActuationError
 
 
 @pytest.fixture

@@ -48,7 +48,7 @@ def records(log):
 
 
 def final_target(mechanism, plan_path):
-    from drake_cath.planning.plan_file import read_plan
+    from drake_cath.core.plan_file import read_plan
     program = build_program(read_plan(plan_path), mechanism)
     return program.target(program.num_steps), program
 

@@ -117,7 +117,7 @@ def test_limits_are_refused(mechanism):
 
 def test_shipped_synthetic_plan_is_the_builder_output():
     from drake_cath.actuation.mechanism import REPO_HARDWARE_DIR
-    from drake_cath.planning.plan_file import read_plan
+    from drake_cath.core.plan_file import read_plan
     shipped = read_plan(REPO_HARDWARE_DIR / "synthetic_plan.json")
     built = synthetic_guidewire_plan()
     assert shipped.steps == built.steps and shipped.tools == built.tools

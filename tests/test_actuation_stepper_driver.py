@@ -14,7 +14,7 @@ from drake_cath.actuation.grbl_codes import PlanRefused
 from drake_cath.actuation.mechanism import load_mechanism
 from drake_cath.actuation.stepper_driver import StepperDriver, plan_configurations_m_rad
 from drake_cath.actuation.synthetic_plan import synthetic_guidewire_plan
-from drake_cath.errors import ActuationError
+from drake_cath.core.errors import ActuationError
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ import trimesh
 from drake_cath import cli
 from drake_cath.anatomy.anatomy import load_anatomy
 from drake_cath.anatomy.mesh_io import AnatomyWarning, load_mesh
-from drake_cath.errors import AnatomyError
+from drake_cath.core.errors import AnatomyError
 
 RADIUS_MM, HEIGHT_MM, SECTIONS = 5.0, 60.0, 48
 

@@ -6,9 +6,9 @@ import pytest
 import trimesh
 
 from drake_cath.anatomy.anatomy import load_anatomy
-from drake_cath.tools import load_tool
+from drake_cath.core.tools import load_tool
 
-statics = pytest.importorskip("drake_cath.statics")
+statics = pytest.importorskip("drake_cath.statics.telescoping")
 
 MM = 1e-3
 

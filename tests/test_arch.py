@@ -10,7 +10,7 @@ import trimesh
 
 from drake_cath.anatomy import arch
 from drake_cath.anatomy.spec import load_anatomy_spec
-from drake_cath.errors import DrakeCathError
+from drake_cath.core.errors import DrakeCathError
 
 MODELS = Path(__file__).resolve().parents[1] / "models" / "anatomy"
 

@@ -13,7 +13,7 @@ import trimesh
 from drake_cath.anatomy import arch, centerlines, mesh_io
 from drake_cath.anatomy.spec import (AnatomySpec, AvoidRegion, Branch, StartPose, Target,
                                      load_anatomy_spec)
-from drake_cath.errors import AnatomyError
+from drake_cath.core.errors import AnatomyError
 
 MODELS = Path(__file__).resolve().parents[1] / "models" / "anatomy"
 STEVE = Path(__file__).resolve().parents[2] / "shared" / "anatomy" / "stEVE_dualdevicenav"

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from drake_cath import fast_kernels as fk
+from drake_cath.statics import kernels as fk
 from drake_cath.anatomy.exact_distance import IglExactDistance, ScreenedPenetration
-from drake_cath.fast_statics import _flip_negative_eigenvalues
-from drake_cath.kinematics import ChainState, base_rotation
-from drake_cath.statics import TelescopingStatics
-from drake_cath.tools import load_tool
+from drake_cath.statics.sqp import _flip_negative_eigenvalues
+from drake_cath.core.kinematics import ChainState, base_rotation
+from drake_cath.statics.telescoping import TelescopingStatics
+from drake_cath.core.tools import load_tool
 
 L_SEG = 1.25e-3
 R0 = base_rotation([0.3, -0.5, 0.8], [1.0, 0.0, 0.0])
@@ -84,7 +84,9 @@ def test_partial_eigenvalue_flip_is_the_full_one(case):
     modified, shift = _flip_negative_eigenvalues(H)
     reference, reference_shift = _full_flip(H)
     assert np.max(np.abs(modified - reference)) <= 1e-13 * np.max(np.abs(reference))
-    assert shift == pytest.approx(reference_shift, rel=1e-12)
+    # Weyl: a backward-stable eigensolver moves each eigenvalue by O(ε‖H‖) = O(1e-11) here,
+    # so the shifts can agree only to that, not to 1e-12 of the smallest eigenvalue.
+    assert shift == pytest.approx(reference_shift, abs=1e-15 * np.max(np.abs(values)))
     # Every eigenvalue ends at least at the floor, 1e-8 λ_max = 1e-3.
     assert np.min(np.linalg.eigvalsh(0.5 * (modified + modified.T))) >= 0.999e-3
 
@@ -116,7 +118,7 @@ def test_screened_penetration_is_the_full_query_with_fewer_queries():
 def test_nested_single_threaded_blas_keeps_the_limit_inside_and_restores_it():
     from threadpoolctl import threadpool_info
 
-    from drake_cath.fast_statics import _single_threaded_blas
+    from drake_cath.statics.sqp import _single_threaded_blas
 
     def blas_threads():
         return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]

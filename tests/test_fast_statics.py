@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 
-from drake_cath import fast_kernels as fk
-from drake_cath.fast_statics import FastOptions, SqpSolver, _Point, solve_fast
-from drake_cath.kinematics import ChainState, base_rotation
-from drake_cath.lumen import FreeSpace, TorusLumen, TubeLumen
-from drake_cath.statics import CONTACT_TOLERANCE_M, TelescopingStatics
-from drake_cath.tools import load_tool
-from drake_cath.validation import torus_tube_case
+from drake_cath.statics import kernels as fk
+from drake_cath.statics.sqp import FastOptions, SqpSolver, _Point, solve_fast
+from drake_cath.core.kinematics import ChainState, base_rotation
+from drake_cath.core.lumen import FreeSpace, TorusLumen, TubeLumen
+from drake_cath.statics.telescoping import TelescopingStatics
+from drake_cath.core.tools import load_tool
+from drake_cath.statics.validation import torus_tube_case
 
 L_SEG = 1.25e-3
 R0 = base_rotation([0.3, -0.5, 0.8], [1.0, 0.0, 0.0])
@@ -278,7 +278,7 @@ def test_an_infeasible_problem_is_reported_not_returned_as_a_shape():
 
 
 def test_compiled_smooth_lumen_gives_the_fields_own_numbers(arch):
-    from drake_cath.fast_statics import CompiledSmoothLumen
+    from drake_cath.statics.sqp import CompiledSmoothLumen
     compiled = CompiledSmoothLumen.wrap(arch.lumen)
     assert isinstance(compiled, CompiledSmoothLumen)
     points = arch.p_WB + np.array([0, 0, 0.03]) + rng.normal(size=(40, 3)) * 0.008
@@ -294,7 +294,7 @@ def test_compiled_smooth_lumen_gives_the_fields_own_numbers(arch):
 
 def test_fast_path_passes_the_exact_validation_cases():
     """Free space, two telescoping tools, gravity and tip loads (validation.py)."""
-    from drake_cath import validation
+    from drake_cath.statics import validation
     for case in validation.exact_cases("fast"):
         assert case["tip_error_over_L"] <= 1e-9, case
     for kind, load in (("udl", 10), ("end", 5)):

@@ -3,7 +3,7 @@ import pytest
 from scipy.integrate import quad_vec
 from scipy.spatial.transform import Rotation
 
-from drake_cath.kinematics import ChainState, base_rotation, chord, so3_exp
+from drake_cath.core.kinematics import ChainState, base_rotation, chord, so3_exp
 
 L_SEG = 1.25e-3
 P0 = np.array([0.01, -0.02, 0.03])

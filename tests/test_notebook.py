@@ -7,7 +7,7 @@ from pathlib import Path
 import nbformat
 from nbclient import NotebookClient
 
-from drake_cath.planning.plan_file import read_plan
+from drake_cath.core.plan_file import read_plan
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOK = ROOT / "notebooks" / "worked_example.ipynb"

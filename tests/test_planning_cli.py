@@ -2,18 +2,17 @@
 replay through the statics, determinism, and every bad input."""
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from drake_cath.cli import main
-from drake_cath.errors import ConfigError
-from drake_cath.planning.plan_file import read_plan
+from drake_cath.core.errors import ConfigError
+from drake_cath.core.plan_file import read_plan
 from drake_cath.planning.planner import replay_steps
 from drake_cath.planning.run import plan_controls
-from drake_cath.scenario import build_statics, load_scenario
+from drake_cath.planning.scenario import build_statics, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 ARCH = ROOT / "models" / "anatomy" / "arch_type1.yaml"
@@ -179,7 +178,7 @@ def test_bundled_scenarios_load():
 
 
 def _fast_solver_available() -> bool:
-    from drake_cath.planning.plan_bench import _fast_available
+    from drake_cath.planning.bench import _fast_available
     return _fast_available()
 
 
@@ -266,7 +265,7 @@ def test_the_smooth_field_reaches_as_far_as_the_tools(tmp_path):
 
 def test_an_anatomy_whose_field_stops_short_of_the_tools_is_refused(tmp_path):
     from drake_cath.anatomy.anatomy import load_anatomy
-    from drake_cath.errors import PlanningError
+    from drake_cath.core.errors import PlanningError
     from drake_cath.planning.run import prepare
     scenario = load_scenario(_scenario(tmp_path, initial_insertion_mm=[30.0]))
     short = load_anatomy(ARCH, reach_m=0.1)

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from drake_cath.anatomy.anatomy import load_anatomy
-from drake_cath.statics import TelescopingStatics
+from drake_cath.statics.telescoping import TelescopingStatics
 from drake_cath.systems.scripted import scripted_plan
-from drake_cath.tools import load_tool
+from drake_cath.core.tools import load_tool
 from drake_cath.viz.figures import plot_plan
 from drake_cath.viz.replay import write_replay
 

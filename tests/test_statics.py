@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from drake_cath.lumen import TubeLumen
-from drake_cath.statics import TelescopingStatics
-from drake_cath.tools import load_tool
-from drake_cath.validation import TORUS_BEND_RADIUS_M, TORUS_LUMEN_RADIUS_M, torus_centreline_guess, torus_tube_case
+from drake_cath.core.lumen import TubeLumen
+from drake_cath.statics.telescoping import TelescopingStatics
+from drake_cath.core.tools import load_tool
+from drake_cath.statics.validation import TORUS_BEND_RADIUS_M, TORUS_LUMEN_RADIUS_M, torus_centreline_guess, torus_tube_case
 
 M_CONTACT = 120  # long enough that the wire leans on the wall in several places
 

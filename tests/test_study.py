@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from drake_cath.cli import main
-from drake_cath.study_grid import AxisRange, GridPoint, GridSpec, grid_points
+from drake_cath.study.grid import AxisRange, GridPoint, GridSpec, grid_points
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -57,7 +57,7 @@ def test_grid_default_matches_the_paper_layout():
 
 
 def test_rotation_turns_the_left_side_up():
-    from drake_cath.study_grid import CoronalFrame, PerturbationFrame
+    from drake_cath.study.grid import CoronalFrame, PerturbationFrame
     frame = CoronalFrame.from_spec(PerturbationFrame(), {"start": np.zeros(3)})
     p = frame.X_AAp(0.0, 0.0, 10.0) @ np.array([0.01, 0.0, 0.0])
     assert p[2] == pytest.approx(0.01 * math.sin(math.radians(10)), abs=1e-12)
@@ -151,7 +151,7 @@ def test_bad_grid_is_refused(straight_up, tmp_path, capsys):
 
 
 def test_worker_crash_is_reported_for_its_point(straight_up, tmp_path, monkeypatch):
-    from drake_cath import study_exec
+    from drake_cath.study import execution as study_exec
     case = straight_up
     scenario, plan_path, plan = case.scenario, case.plan_path, case.plan
     monkeypatch.setenv(study_exec.CRASH_ENV, "0,-1,0")
@@ -173,9 +173,9 @@ def test_robust_plan_works_where_the_nominal_fails(straight_up, tmp_path):
     target, a window wider than l), also when replayed by the study. The
     straight wire's tip cannot follow a 6 mm lateral shift of the target (it stays >= 6 mm
     off), so the second search fails, that sample is dropped and the first plan stands."""
-    from drake_cath import study_exec
-    from drake_cath.planning.robust import plan_robust
-    from drake_cath.study_replay import replay_point
+    from drake_cath.study import execution as study_exec
+    from drake_cath.study.robust import plan_robust
+    from drake_cath.study.replay import replay_point
     case = straight_up
     scenario, plan_path = case.scenario, case.plan_path
     nominal_miss = np.linalg.norm(np.array(case.plan.steps[-1].tip_mm) -
@@ -202,8 +202,8 @@ def test_moved_field_reads_the_nominal_field_at_the_same_place_in_the_vessels():
     the moved field there must equal the nominal field at X_WA p_A (here f = its position)."""
     import types
     from pydrake.math import RigidTransform, RollPitchYaw
-    from drake_cath.planning.robust import MovedField, nominal_from_moved
-    from drake_cath.study_grid import CoronalFrame, PerturbationFrame
+    from drake_cath.study.robust import MovedField, nominal_from_moved
+    from drake_cath.study.grid import CoronalFrame, PerturbationFrame
     X_WA = RigidTransform(RollPitchYaw(0.3, -0.2, 1.1), [0.01, -0.02, 0.03])
     X_AAp = CoronalFrame.from_spec(PerturbationFrame(), {"start": np.array([0.02, 0.0, 0.01])}
                                    ).X_AAp(3.0, -2.0, 10.0)
@@ -223,7 +223,7 @@ def test_adaptive_samples_keep_the_ends_and_try_the_near_misses():
     (the nearer miss, -2.5) is taken; α misses at ±2.5 by 9 mm, not a near miss, but with no
     near miss on that axis both neighbours are tried (a plan that grazes a branch's mouth
     fails on both sides of 0); a start outside the lumen is never a sample."""
-    from drake_cath.planning.robust import adaptive_samples
+    from drake_cath.study.robust import adaptive_samples
 
     def row(axis, value, success, failure="", error=None):
         r = {"a_mm": 0.0, "b_mm": 0.0, "alpha_deg": 0.0, "success": success,
@@ -253,8 +253,8 @@ SHARED = REPO.parent / "shared" / "anatomy" / "stEVE_dualdevicenav"
 def test_steve_needs_its_own_frame(tmp_path, capsys):
     """The stEVE tree's x runs toward the feet: the default (LPS) frame is refused, its grid
     file's frame is accepted and puts +b along -x."""
-    from drake_cath.scenario import load_scenario
-    from drake_cath.study_replay import plan_from_controls
+    from drake_cath.planning.scenario import load_scenario
+    from drake_cath.study.replay import plan_from_controls
     scenario = REPO / "models" / "scenarios" / "lcca_steve.yaml"
     s = load_scenario(scenario)
     plan = tmp_path / "v0.json"
@@ -300,8 +300,8 @@ def test_robust_cli_widens_the_axial_range(straight_up, tmp_path):
 def test_robust_mode_without_samples_is_refused(straight_up, tmp_path):
     """No robust.samples and no nominal study whose neighbours could serve: refused with a
     message naming the fix, before any planning."""
-    from drake_cath.errors import PlanningError
-    from drake_cath.planning.robust import adaptive_samples, plan_robust
+    from drake_cath.core.errors import PlanningError
+    from drake_cath.study.robust import adaptive_samples, plan_robust
     with pytest.raises(PlanningError, match="give robust.samples in the grid spec"):
         plan_robust(straight_up.scenario, GridSpec(), tmp_path / "robust.json")
     # A nominal study that failed at 0 on every axis leaves no range to widen either.

@@ -6,9 +6,9 @@ import pytest
 
 ray = pytest.importorskip("ray")
 
-from drake_cath import study_exec  # noqa: E402
-from drake_cath.study import execute  # noqa: E402
-from drake_cath.study_grid import AxisRange, GridSpec, grid_points  # noqa: E402
+from drake_cath.study import execution as study_exec  # noqa: E402
+from drake_cath.study.cli import execute  # noqa: E402
+from drake_cath.study.grid import AxisRange, GridSpec, grid_points  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from drake_cath.errors import ConfigError
-from drake_cath.tools import TOOLS_DIR, load_tool, segment_properties
+from drake_cath.core.errors import ConfigError
+from drake_cath.core.tools import TOOLS_DIR, load_tool, segment_properties
 
 GOOD = """\
 name: test_wire

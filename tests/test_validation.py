@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from drake_cath.validation import default_reference_path, run_validation
+from drake_cath.statics.validation import default_reference_path, run_validation
 
 pytestmark = pytest.mark.skipif(not default_reference_path().is_file(),
                                 reason="../shared/reference is absent")

@@ -13,8 +13,8 @@ from drake_cath.actuation.mechanism import (DEFAULT_MECHANISM, format_setting, l
                                             read_settings_comments, settings_mismatches)
 from drake_cath.actuation.run_log import RunLog, file_sha256, read_log, resume_state
 from drake_cath.actuation.simulator import SimulatedGrblController
-from drake_cath.errors import ActuationError, DrakeCathError
-from drake_cath.planning.plan_file import read_plan
+from drake_cath.core.errors import ActuationError, DrakeCathError
+from drake_cath.core.plan_file import read_plan
 
 EXIT_INTERRUPTED = 130
 

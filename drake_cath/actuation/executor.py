@@ -20,7 +20,7 @@ from drake_cath.actuation.grbl_codes import (ExecutionInterrupted, GrblAlarm,
                                              GrblPortLost, GrblTimeout, PlanRefused)
 from drake_cath.actuation.mechanism import format_setting, settings_mismatches
 from drake_cath.actuation.run_log import ResumeState, RunLog
-from drake_cath.errors import ActuationError
+from drake_cath.core.errors import ActuationError
 
 REPORT_PRECISION = 1e-3  # GRBL reports positions with 3 decimals
 Confirm = Callable[[str], bool]

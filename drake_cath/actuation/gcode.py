@@ -14,7 +14,7 @@ import math
 
 from drake_cath.actuation.grbl_codes import PlanRefused
 from drake_cath.actuation.mechanism import Mechanism
-from drake_cath.planning.plan_file import Plan
+from drake_cath.core.plan_file import Plan
 
 PREAMBLE = ("G21", "G90", "G93")  # mm, absolute, inverse-time feed
 POSTAMBLE = ("G94",)  # back to units/min feed for manual jogging

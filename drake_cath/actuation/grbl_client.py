@@ -18,7 +18,7 @@ import serial
 
 from drake_cath.actuation.grbl_codes import (GrblAlarm, GrblError, GrblNoBanner, GrblPortLost,
                                              GrblTimeout)
-from drake_cath.errors import ActuationError
+from drake_cath.core.errors import ActuationError
 
 RX_BUFFER_BYTES = 128
 MAX_LINE_CHARS = 80

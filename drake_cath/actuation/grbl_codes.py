@@ -5,7 +5,7 @@ The meanings are GRBL 1.1's own (gnea/grbl `doc/csv/error_codes_en_US.csv`,
 does not need the firmware documentation at hand.
 """
 
-from drake_cath.errors import ActuationError
+from drake_cath.core.errors import ActuationError
 
 ERROR_MEANINGS = {
     1: "G-code words consist of a letter and a value; the letter was not found",

@@ -11,10 +11,11 @@ import math
 import re
 from pathlib import Path
 
-from drake_cath.config import REQUIRED, check_positive, load_typed
-from drake_cath.errors import ConfigError
+from drake_cath.core.config import REQUIRED, check_positive, load_typed
+from drake_cath.core.errors import ConfigError
+from drake_cath.core.paths import HARDWARE_DIR
 
-REPO_HARDWARE_DIR = Path(__file__).resolve().parents[2] / "hardware"
+REPO_HARDWARE_DIR = HARDWARE_DIR
 DEFAULT_MECHANISM = "hardware/paper_actuator.yaml"
 
 # GRBL prints `$x=val` settings with 3 decimals (N_DECIMAL_SETTINGVALUE), so a read-back

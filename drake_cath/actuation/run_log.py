@@ -20,7 +20,7 @@ import os
 import time
 from pathlib import Path
 
-from drake_cath.errors import ActuationError
+from drake_cath.core.errors import ActuationError
 
 
 def file_sha256(path) -> str:

@@ -25,8 +25,8 @@ from drake_cath.actuation.grbl_codes import PlanRefused
 from drake_cath.actuation.mechanism import Mechanism
 from drake_cath.actuation.run_log import RunLog
 from drake_cath.actuation.simulator import SimulatedGrblController
-from drake_cath.errors import ActuationError
-from drake_cath.planning.plan_file import Plan
+from drake_cath.core.errors import ActuationError
+from drake_cath.core.plan_file import Plan
 
 MM = 1e-3
 

@@ -5,7 +5,7 @@ behind it (its tips are a straight line); never use it on a patient or a phantom
 
 import numpy as np
 
-from drake_cath.planning.plan_file import Plan, PlanStep
+from drake_cath.core.plan_file import Plan, PlanStep
 
 SEGMENT_LENGTH_MM = 1.25
 # (guidewire segments, guidewire rotation deg) per step; step 0 is V(0), the paper's start

@@ -12,7 +12,6 @@ key holds the mesh, region and resolution but not the pose.
 
 import dataclasses
 import functools
-from pathlib import Path
 
 import numpy as np
 import trimesh
@@ -20,7 +19,8 @@ from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_cath.anatomy import mesh_io, sdf
 from drake_cath.anatomy.spec import AnatomySpec, load_anatomy_spec
-from drake_cath.errors import AnatomyError, ConfigError
+from drake_cath.core.errors import AnatomyError, ConfigError
+from drake_cath.core.paths import TOOLS_DIR
 
 MM = 1e-3
 # The smooth field's grid spacing comes from the anatomy: a fraction of the smallest lumen
@@ -56,9 +56,9 @@ def pose_from_spec(spec: AnatomySpec) -> RigidTransform:
 
 def default_reach_m() -> float:
     """The longest travel of the bundled tools plus a margin for perturbations."""
-    from drake_cath.tools import load_tool
+    from drake_cath.core.tools import load_tool
     travel = [load_tool(p).travel_mm for p in
-              sorted((Path(__file__).resolve().parents[2] / "models" / "tools").glob("*.yaml"))]
+              sorted(TOOLS_DIR.glob("*.yaml"))]
     return max(travel or [100.0]) * MM + REACH_MARGIN_M
 
 

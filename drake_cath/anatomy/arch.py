@@ -41,8 +41,8 @@ import yaml
 from scipy.optimize import brentq
 
 from drake_cath.anatomy.arch_mesh import SAMPLE_SPACING_MM, Tube, mesh_tubes, resample_polyline
-from drake_cath.errors import DrakeCathError
-from drake_cath.kinematics import unit
+from drake_cath.core.errors import DrakeCathError
+from drake_cath.core.kinematics import unit
 
 ARCH_TYPES = ("I", "II", "III", "bovine")
 FILE_STEMS = {"I": "arch_type1", "II": "arch_type2", "III": "arch_type3", "bovine": "arch_bovine"}

@@ -15,7 +15,7 @@ import trimesh
 from scipy.spatial import cKDTree
 from skimage import measure
 
-from drake_cath.errors import AnatomyError
+from drake_cath.core.errors import AnatomyError
 
 # Tube samples closer than this leave scallops of depth spacing²/(8 r): < 0.01 mm here.
 SAMPLE_SPACING_MM = 0.25

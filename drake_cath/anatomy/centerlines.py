@@ -34,7 +34,7 @@ from skimage import measure
 
 from drake_cath.anatomy.arch_mesh import decimate
 from drake_cath.anatomy.spec import AnatomySpec
-from drake_cath.errors import AnatomyError
+from drake_cath.core.errors import AnatomyError
 
 MM_PER_UNIT = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 DEFAULT_VOXEL_MM = 0.6

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from drake_cath.anatomy.anatomy import Anatomy, load_anatomy
-from drake_cath.errors import DrakeCathError
+from drake_cath.core.errors import DrakeCathError
 
 MM = 1e-3
 
@@ -106,7 +106,7 @@ def inspect_report(anatomy: Anatomy) -> dict:
 def sdf_report(anatomy: Anatomy, points: int = 5000) -> dict:
     """The smooth field's resolution and its error against the exact distance at random
     points within 3 mm of the wall (both sides) in the region the tools can reach."""
-    from drake_cath.anatomy.sdf_bench import wall_points
+    from drake_cath.anatomy.bench import wall_points
     field = anatomy.field
     p = wall_points(anatomy, points)
     error = anatomy.lumen.signed_distance(p)[0] - anatomy.exact_signed_distance(p)

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from drake_cath.errors import AnatomyError, ConfigError
+from drake_cath.core.errors import AnatomyError, ConfigError
 
 MM_PER_UNIT = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 SUPPORTED = (".stl", ".obj", ".ply")

@@ -111,7 +111,7 @@ def _coarse_at(field, u):
     """The coarse spline at grid coordinates u (n, 3). A point on the face of an inactive
     brick is evaluated in the active cell on the other side (t = 1), so the value depends
     on the point only."""
-    from drake_cath import fast_kernels as fk
+    from drake_cath.statics import kernels as fk
     cell = np.floor(u).astype(np.int64)
     t = u - cell
 

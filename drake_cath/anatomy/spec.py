@@ -10,7 +10,7 @@ import dataclasses
 from pathlib import Path
 from typing import Optional
 
-from drake_cath.config import REQUIRED, load_typed
+from drake_cath.core.config import REQUIRED, load_typed
 
 
 @dataclasses.dataclass

@@ -12,7 +12,7 @@ from typing import Optional
 import numpy as np
 
 from drake_cath.planning import run as planning_run
-from drake_cath.scenario import PLANNER_MODES, REFERENCE_SOLVERS, SOLVERS, load_scenario
+from drake_cath.planning.scenario import PLANNER_MODES, REFERENCE_SOLVERS, SOLVERS, load_scenario
 
 MM = 1e-3
 EXIT_NOT_REACHED = 1

@@ -28,7 +28,7 @@ same, guided by the in-lumen geodesic distance g, which the anatomy alone define
   branch ostium first moves away from the target, and without this the search would give
   up on the turn after one step. So rotations sweep quasi-statically, Δθ per step, trying
   to advance at each angle, until the sweep finds a better route or reaches ±180°.
-- Steps come from the task and the tools (drake_cath.scenario.derived_steps): ΔM·l ≤ 2ε,
+- Steps come from the task and the tools (drake_cath.planning.scenario.derived_steps): ΔM·l ≤ 2ε,
   so an advancing tip cannot step over the goal ball, and Δθ sweeps the pre-bent tip by ~ε.
   A tip passing beside the ball (against the vessel wall) meets a shorter chord of it, so
   within 2ε + ΔM·l of the target single-segment moves of the innermost tool come first, and
@@ -56,7 +56,7 @@ import math
 
 import numpy as np
 
-from drake_cath.kinematics import rotation_about_z
+from drake_cath.core.kinematics import rotation_about_z
 from drake_cath.planning.geodesic import GeodesicField
 from drake_cath.planning.planner import Node, Planner
 

@@ -20,8 +20,8 @@ from typing import Callable, Iterator, Optional, Sequence
 import numpy as np
 
 from drake_cath.anatomy.exact_distance import ScreenedPenetration
-from drake_cath.errors import PlanningError
-from drake_cath.statics import StaticsResult, TelescopingStatics
+from drake_cath.core.errors import PlanningError
+from drake_cath.statics.telescoping import StaticsResult, TelescopingStatics
 
 MM = 1e-3
 MAX_PENETRATION_M = 0.05 * MM
@@ -97,7 +97,7 @@ class SearchSpace:
 
     @classmethod
     def from_scenario(cls, scenario, tools, tolerance_m: float) -> "SearchSpace":
-        from drake_cath.scenario import derived_steps
+        from drake_cath.planning.scenario import derived_steps
         m0 = scenario.initial_segments()
         step_m, step_theta = derived_steps(scenario, tools, tolerance_m)
         return cls(m0, scenario.initial_rotations_rad(), list(m0), scenario.max_segments(tools),

@@ -17,11 +17,11 @@ from typing import Callable, Optional
 import numpy as np
 
 import drake_cath
-from drake_cath.errors import PlanningError
-from drake_cath.planning.plan_file import Plan, PlanStep
+from drake_cath.core.errors import PlanningError
+from drake_cath.core.plan_file import Plan, PlanStep
 from drake_cath.planning.planner import (MAX_PENETRATION_M, PlanningResult, SearchSpace, Task,
                                          iter_replay, replay_steps)
-from drake_cath.scenario import Scenario, build_statics
+from drake_cath.planning.scenario import Scenario, build_statics
 
 MM = 1e-3
 # A step reproduces when every node of the reference's shape is this close to the plan's:
@@ -61,7 +61,7 @@ def with_overrides(scenario: Scenario, mode=None, seed=None, solver=None, max_ex
         s.planner.time_budget_s = float(time_budget_s)
     if verify_with is not None:
         s.planner.verify_with = None if verify_with == "none" else verify_with
-    from drake_cath.scenario import validate_scenario
+    from drake_cath.planning.scenario import validate_scenario
     return validate_scenario(s)
 
 

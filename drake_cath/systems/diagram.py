@@ -26,8 +26,8 @@ from pydrake.geometry import (Meshcat, MeshcatParams, MeshcatVisualizer, Meshcat
                               Role, SceneGraph)
 from pydrake.systems.framework import Diagram, DiagramBuilder, System
 
-from drake_cath.planning.plan_file import Plan
-from drake_cath.statics import StaticsResult, TelescopingStatics
+from drake_cath.core.plan_file import Plan
+from drake_cath.statics.telescoping import StaticsResult, TelescopingStatics
 from drake_cath.systems.plan_source import PlanSource, ReplanRequest, Schedule, plan_schedule
 from drake_cath.systems.statics_system import StaticsSystem, segments_and_rotations
 from drake_cath.systems.tool_visualizer import ToolVisualizer

@@ -27,8 +27,8 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from drake_cath.errors import PlanningError
-from drake_cath.planning.plan_file import Plan
+from drake_cath.core.errors import PlanningError
+from drake_cath.core.plan_file import Plan
 
 MM = 1e-3
 # Step boundaries are k·T in floating point; this keeps t = k·T from rounding down to k - 1.

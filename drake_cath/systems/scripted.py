@@ -10,9 +10,9 @@ from typing import Sequence
 import numpy as np
 
 from drake_cath import __version__
-from drake_cath.errors import PlanningError
-from drake_cath.planning.plan_file import Plan, PlanStep
-from drake_cath.statics import TelescopingStatics
+from drake_cath.core.errors import PlanningError
+from drake_cath.core.plan_file import Plan, PlanStep
+from drake_cath.statics.telescoping import TelescopingStatics
 
 MM = 1e-3
 

@@ -25,8 +25,8 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from drake_cath.errors import PlanningError
-from drake_cath.statics import StaticsResult, TelescopingStatics
+from drake_cath.core.errors import PlanningError
+from drake_cath.statics.telescoping import StaticsResult, TelescopingStatics
 
 MM = 1e-3
 

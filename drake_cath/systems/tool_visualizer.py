@@ -19,7 +19,7 @@ from pydrake.geometry import Cylinder, Meshcat, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import LeafSystem
 
-from drake_cath.tools import ToolSpec
+from drake_cath.core.tools import ToolSpec
 
 # Innermost first: a dark steel-blue wire, then a light sea-green catheter, then amber.
 DEFAULT_TOOL_RGBA = [(0.10, 0.20, 0.65, 1.0), (0.15, 0.70, 0.55, 1.0), (0.95, 0.65, 0.10, 1.0)]

@@ -22,7 +22,7 @@ from matplotlib.collections import PolyCollection  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
-from drake_cath.planning.plan_file import Plan  # noqa: E402
+from drake_cath.core.plan_file import Plan  # noqa: E402
 from drake_cath.viz.views import View, anatomy_views  # noqa: E402
 
 MM = 1e-3

@@ -23,8 +23,8 @@ from pydrake.geometry import Meshcat, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 
-from drake_cath.planning.plan_file import Plan
-from drake_cath.statics import StaticsResult, TelescopingStatics
+from drake_cath.core.plan_file import Plan
+from drake_cath.statics.telescoping import StaticsResult, TelescopingStatics
 from drake_cath.systems.diagram import (DEFAULT_STEP_DURATION_S, CatheterDiagram, build_diagram,
                                         make_meshcat)
 from drake_cath.viz.views import anatomy_views

@@ -27,8 +27,8 @@ import os
 from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, Optional
 
-from drake_cath.errors import DrakeCathError
-from drake_cath.study_grid import GridPoint, PerturbationFrame
+from drake_cath.core.errors import DrakeCathError
+from drake_cath.study.grid import GridPoint, PerturbationFrame
 
 # Test hook: the grid point "a_mm,b_mm,alpha_deg" at which a worker kills itself, to check
 # that a crash is reported for that point. Never set in normal use.
@@ -51,7 +51,7 @@ _WORLD_KEY = None
 def _world(source: WorldSource):
     global _WORLD, _WORLD_KEY
     if _WORLD_KEY != source:
-        from drake_cath.study_replay import ReplayWorld
+        from drake_cath.study.replay import ReplayWorld
         _WORLD = ReplayWorld.load(source.scenario_path, source.plan_path, source.frame,
                                   source.solver)
         _WORLD_KEY = source
@@ -73,7 +73,7 @@ def _maybe_crash(point: GridPoint):
 
 def evaluate(source: WorldSource, point: GridPoint) -> dict:
     """One grid point in this process; Python errors become that point's failure."""
-    from drake_cath.study_replay import replay_point
+    from drake_cath.study.replay import replay_point
     _maybe_crash(point)
     try:
         return replay_point(_world(source), point)

@@ -2,11 +2,11 @@
 the coronal plane before a plan, executed open-loop, fails? (paper section IV-B)
 
 The plan's controls are replayed unchanged in the anatomy moved by a lateral shift a, an
-axial shift b and a rotation α (drake_cath.study_grid), the tools clamped at the nominal
-introducer (drake_cath.study_replay). Writes DIR/study.json (`tolerance_ranges` and one row
+axial shift b and a rotation α (drake_cath.study.grid), the tools clamped at the nominal
+introducer (drake_cath.study.replay). Writes DIR/study.json (`tolerance_ranges` and one row
 per grid point), DIR/study.csv, DIR/study_axes.png (success against each parameter),
 DIR/study_joint.png (heat maps of the joint grid) and prints the tolerance ranges beside the
-paper's. `--robust` also plans against sampled perturbations (drake_cath.planning.robust),
+paper's. `--robust` also plans against sampled perturbations (drake_cath.study.robust),
 studies that plan on the same grid in DIR/robust/ and compares the two.
 
 Grid points whose perturbation moves the fixed introducer out of the vessel are reported
@@ -22,8 +22,8 @@ import sys
 import time
 from pathlib import Path
 
-from drake_cath.errors import ConfigError
-from drake_cath.study_grid import (AXES, GridSpec, check_grid_spec, grid_points, load_grid_spec,
+from drake_cath.core.errors import ConfigError
+from drake_cath.study.grid import (AXES, GridSpec, check_grid_spec, grid_points, load_grid_spec,
                                    parse_axis_range)
 
 BACKENDS = ("local", "ray")
@@ -36,7 +36,7 @@ def register(subparsers):
     p.add_argument("--scenario", required=True, help="scenario YAML the plan was made with")
     p.add_argument("--plan", required=True, help="plan.json to study")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--grid", help="grid spec YAML (drake_cath.study_grid.GridSpec)")
+    p.add_argument("--grid", help="grid spec YAML (drake_cath.study.grid.GridSpec)")
     p.add_argument("--axis-range", action="append", default=[], metavar="AXIS=LO:HI:STEP",
                    help=f"one-axis sweep of an axis ({', '.join(AXES)}), e.g. a_mm=-15:15:2.5;"
                         f" repeatable; only the axes given are swept")
@@ -69,7 +69,7 @@ def grid_from_args(args) -> GridSpec:
 def execute(source, points, *, workers: int = 1, backend: str = "local", address=None,
             progress_label: str = "study", quiet: bool = False) -> list[dict]:
     """Runs every grid point and returns the rows in grid order."""
-    from drake_cath import study_exec
+    from drake_cath.study import execution as study_exec
     rows = {}
     with _progress(quiet) as progress:
         bar = progress.add_task(progress_label, total=len(points), info="points, 0 failed")
@@ -105,7 +105,7 @@ def study_plan(scenario_path, plan_path, out: Path, spec: GridSpec, *, workers=1
                backend="local", address=None, solver=None, label="nominal plan",
                quiet=False, default_frame=False) -> dict:
     """Studies one plan on the grid; writes DIR/study.json, .csv and figures."""
-    from drake_cath import study_exec, study_report
+    from drake_cath.study import execution as study_exec, report as study_report
     source = study_exec.WorldSource(str(Path(scenario_path).resolve()),
                                     str(Path(plan_path).resolve()), spec.frame, solver)
     world = study_exec._world(source)  # loads and checks in this process: refusals come here
@@ -169,7 +169,7 @@ def check_default_frame(world):
 
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
-    from drake_cath import study_report
+    from drake_cath.study import report as study_report
     spec = grid_from_args(args)
     if args.workers < 1:
         raise ConfigError("--workers must be at least 1.")
@@ -180,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
                   solver=args.solver, default_frame=args.grid is None)
     documents = {"this plan": study_plan(args.scenario, args.plan, out, spec, **common)}
     if args.robust:
-        from drake_cath.planning.robust import plan_robust
+        from drake_cath.study.robust import plan_robust
         robust_dir = out / "robust"
         with _progress(False) as progress:
             bar = progress.add_task("robust planning", total=None, info="explored")

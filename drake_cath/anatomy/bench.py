@@ -11,12 +11,12 @@ import resource
 import statistics
 import time
 import warnings
-from pathlib import Path
 
 import numpy as np
+from drake_cath.core.paths import REPO_DIR
 
 MM = 1e-3
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = REPO_DIR
 ANATOMIES = {
     "arch_type1": ROOT / "models" / "anatomy" / "arch_type1.yaml",
     "stEVE_dualdevicenav": ROOT / "models" / "anatomy" / "stEVE_dualdevicenav.yaml",

@@ -75,7 +75,7 @@ class TorusLumen:
         return _torus_hessian(_points(p_W), self.center, self.normal, self.bend_radius)
 
 
-# The torus is the statics' validation lumen (drake_cath.validation) and a benchmark case.
+# The torus is the statics' validation lumen (drake_cath.statics.validation) and a benchmark case.
 # Compiled, a 40-point distance query costs ~10 µs and a Hessian ~5 µs, against numpy's ~27
 # and ~87 µs: numpy's were about a third of a small SQP solve.
 

@@ -22,9 +22,9 @@ import numpy as np
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 from pydrake.solvers import (IpoptSolver, MathematicalProgram, SnoptSolver, SolverOptions)
 
-from drake_cath.kinematics import ChainState, rotation_about_z
-from drake_cath.lumen import FreeSpace, Lumen
-from drake_cath.tools import ToolSpec, segment_properties
+from drake_cath.core.kinematics import ChainState, rotation_about_z
+from drake_cath.core.lumen import FreeSpace, Lumen
+from drake_cath.core.tools import ToolSpec, segment_properties
 
 # A node within this distance of its wall limit counts as touching it.
 CONTACT_TOLERANCE_M = 1e-6
@@ -101,10 +101,10 @@ class TelescopingStatics:
         self.gravity_W = np.asarray(gravity_W, float)
         self.solver_name = solver
         self._properties: dict = {}  # (id(tool), M, l) -> (tool, K, γ̄): _segment_properties
-        # "fast" is drake_cath.fast_statics, with SNOPT as its fallback.
+        # "fast" is drake_cath.statics.sqp, with SNOPT as its fallback.
         self._solver = IpoptSolver() if solver == "ipopt" else SnoptSolver()
         if solver == "fast":
-            from drake_cath.fast_statics import load_kernels
+            from drake_cath.statics.sqp import load_kernels
             load_kernels(self)
 
     # ---- the model ---------------------------------------------------------------------
@@ -266,7 +266,7 @@ class TelescopingStatics:
         start = time.perf_counter()
         problem = self.problem(segments, rotations_rad, tip_force_W)
         if self.solver_name == "fast":
-            from drake_cath.fast_statics import solve_fast
+            from drake_cath.statics.sqp import solve_fast
             return solve_fast(self, problem, warm_start, start)
         prog, gamma = self.build_program(problem)
         guess = self.initial_guess(problem, warm_start).ravel()
@@ -308,8 +308,8 @@ class TelescopingStatics:
         solver's kernel, and the compiled field, checked against the lumen's on probes):
         the same numbers to ~1e-15, ~20x cheaper."""
         if self.solver_name == "fast":
-            from drake_cath.fast_field import CompiledSmoothLumen
-            from drake_cath.fast_kernels import chain_poses
+            from drake_cath.anatomy.compiled_field import CompiledSmoothLumen
+            from drake_cath.statics.kernels import chain_poses
             p_W, R_W = chain_poses(np.ascontiguousarray(x.reshape(-1, 3)), self.l, self.p_WB,
                                    np.ascontiguousarray(self.R_WB))
             return p_W, R_W, CompiledSmoothLumen.wrap(self.lumen)

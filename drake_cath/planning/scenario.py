@@ -19,9 +19,9 @@ from typing import Optional
 
 import numpy as np
 
-from drake_cath.config import load_typed
-from drake_cath.errors import ConfigError
-from drake_cath.tools import ToolSpec, load_tool, segment_properties
+from drake_cath.core.config import load_typed
+from drake_cath.core.errors import ConfigError
+from drake_cath.core.tools import ToolSpec, load_tool, segment_properties
 
 MM = 1e-3
 PLANNER_MODES = ("paper", "guided")
@@ -189,7 +189,7 @@ def validate_scenario(s: Scenario) -> Scenario:
 
 def tip_offset_m(tool: ToolSpec, segment_length_m: float) -> float:
     """Lateral distance of the unloaded tip from the straight body's axis (0 if straight)."""
-    from drake_cath.kinematics import ChainState
+    from drake_cath.core.kinematics import ChainState
     m = max(1, int(math.ceil(sum(t.length_mm for t in tool.tip_sections) * MM
                              / segment_length_m)) + 1)
     _, rest = segment_properties(tool, m, segment_length_m)
@@ -213,7 +213,7 @@ def derived_steps(scenario: Scenario, tools: list[ToolSpec], tolerance_m: float)
 
 def build_statics(scenario: Scenario, anatomy, tools: Optional[list[ToolSpec]] = None):
     """The telescoping statics of the scenario's tools from the anatomy's start pose."""
-    from drake_cath.statics import TelescopingStatics
+    from drake_cath.statics.telescoping import TelescopingStatics
     tools = tools if tools is not None else scenario.tool_specs()
     solver = scenario.statics.solver
     try:

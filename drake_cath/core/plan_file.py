@@ -6,9 +6,9 @@ studies. JSON, lengths in mm, angles in degrees; lists indexed by tool follow `t
 import dataclasses
 import json
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any
 
-from drake_cath.errors import DrakeCathError
+from drake_cath.core.errors import DrakeCathError
 
 PLAN_FORMAT = "drake_cath.plan/1"
 

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_cath.errors import DrakeCathError
-from drake_cath.statics import TelescopingStatics
-from drake_cath.tools import Material, TipSection, ToolSpec
+from drake_cath.core.errors import DrakeCathError
+from drake_cath.statics.telescoping import TelescopingStatics
+from drake_cath.core.tools import Material, TipSection, ToolSpec
 
 GRAVITY = 9.81
 CANTILEVER_LOADS = {"udl": (1, 5, 10, 20), "end": (1, 2, 5, 10)}
@@ -183,8 +183,8 @@ TORUS_LUMEN_RADIUS_M = 0.012
 def torus_tube_case(solver: str = "snopt", tool_name: str = "radifocus_glidewire_035"):
     """(statics, rotation_rad) for the torus contact case; the base sits on the centreline
     at +x, inserting along +y, bend reference +x (outward), so rotation π bends inward."""
-    from drake_cath.lumen import TorusLumen
-    from drake_cath.tools import load_tool
+    from drake_cath.core.lumen import TorusLumen
+    from drake_cath.core.tools import load_tool
     lumen = TorusLumen(TORUS_BEND_RADIUS_M, TORUS_LUMEN_RADIUS_M)
     R_WB = np.column_stack([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
     statics = TelescopingStatics([load_tool(tool_name)], 1.25e-3, [TORUS_BEND_RADIUS_M, 0, 0],

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from pydrake.common.yaml import yaml_load_typed
 
-from drake_cath.errors import ConfigError
+from drake_cath.core.errors import ConfigError
 
 # A required field carries this default; `require_fields` reports it as missing.
 REQUIRED = float("nan")

@@ -1,5 +1,5 @@
 """Compiled (numba) kernels of the fast statics path: the chain, its Jacobians and the
-exact Lagrangian Hessian, with the same kinematics as drake_cath.kinematics.
+exact Lagrangian Hessian, with the same kinematics as drake_cath.core.kinematics.
 
 Notation (segment s runs from node s to node s+1, node 0 the base; positions relative to
 the base point, which is harmless since everything is translation invariant):
@@ -22,7 +22,7 @@ beyond node t+1 rigidly, so only the world-fixed forces turn relative to frame s
 import numpy as np
 from numba import njit
 
-from drake_cath.fast_field import _mm  # 3x3 product, shared with the field's kernels
+from drake_cath.anatomy.compiled_field import _mm  # 3x3 product, shared with the field's kernels
 
 # Below θ² = 4 the coefficients come from their power series in t = θ² (16 terms: error
 # < 1e-22), above it from the closed forms, which lose digits only at small θ.
@@ -467,4 +467,4 @@ def chain_poses(gamma, l, p_WB, R_WB):
 
 
 # The smooth field's kernels live in fast_field (anatomy.sdf_fine evaluates through this name).
-from drake_cath.fast_field import tricubic  # noqa: E402,F401
+from drake_cath.anatomy.compiled_field import tricubic  # noqa: E402,F401

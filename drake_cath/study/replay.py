@@ -27,9 +27,9 @@ from typing import Optional
 import numpy as np
 
 import drake_cath
-from drake_cath.errors import DrakeCathError
-from drake_cath.planning.plan_file import Plan, PlanStep, read_plan
-from drake_cath.study_grid import CoronalFrame, GridPoint, PerturbationFrame
+from drake_cath.core.errors import DrakeCathError
+from drake_cath.core.plan_file import Plan, PlanStep, read_plan
+from drake_cath.study.grid import CoronalFrame, GridPoint, PerturbationFrame
 
 MM = 1e-3
 # The plan's start pose and the scenario's must agree to this (mm): else the plan was made
@@ -100,7 +100,7 @@ class ReplayWorld:
              solver: Optional[str] = None) -> "ReplayWorld":
         from drake_cath.planning.run import (load_scenario_anatomy, plan_controls,
                                              with_overrides)
-        from drake_cath.scenario import build_statics, load_scenario
+        from drake_cath.planning.scenario import build_statics, load_scenario
         scenario = load_scenario(scenario_path)
         if solver is not None:
             scenario = with_overrides(scenario, solver=solver)
@@ -122,7 +122,7 @@ class ReplayWorld:
 def replay_point(world: ReplayWorld, point: GridPoint) -> dict:
     """Replays the plan open-loop at one grid point; returns the study row (mm, deg)."""
     from drake_cath.planning.planner import Task
-    from drake_cath.scenario import build_statics
+    from drake_cath.planning.scenario import build_statics
     start_time = time.perf_counter()
     X_AAp = world.frame.X_AAp(point.a_mm, point.b_mm, point.alpha_deg)
     anatomy = perturbed_anatomy(world.anatomy, X_AAp)
@@ -187,7 +187,7 @@ def plan_from_controls(scenario, segments, rotations_deg, out_path=None, anatomy
     tips the statics gives: for studying a sequence the planner did not produce."""
     from drake_cath.planning.planner import Task, replay_steps
     from drake_cath.planning.run import load_scenario_anatomy
-    from drake_cath.scenario import build_statics
+    from drake_cath.planning.scenario import build_statics
     anatomy = anatomy if anatomy is not None else load_scenario_anatomy(scenario)
     tools = scenario.tool_specs()
     statics = build_statics(scenario, anatomy, tools)

@@ -25,20 +25,20 @@ shared machine inflate less.
 import math
 import statistics
 import time
-from pathlib import Path
 
 import numpy as np
 
-from drake_cath.errors import DrakeCathError
-from drake_cath.statics import TelescopingStatics
-from drake_cath.validation import torus_tube_case
+from drake_cath.core.errors import DrakeCathError
+from drake_cath.statics.telescoping import TelescopingStatics
+from drake_cath.statics.validation import torus_tube_case
+from drake_cath.core.paths import ANATOMY_DIR
 
 SEGMENT_COUNTS = (40, 80)
 INSERTION_WINDOW = 10
 ROTATION_STEP_RAD = math.radians(5.0)
 ROTATION_STEPS = {40: 6, 80: 18}
 IPOPT_INSERTION_STEPS = 3  # IPOPT is an order of magnitude slower: a short look only
-DEFAULT_ARCH = Path(__file__).resolve().parents[1] / "models" / "anatomy" / "arch_type1.yaml"
+DEFAULT_ARCH = ANATOMY_DIR / "arch_type1.yaml"
 GUIDEWIRE = "radifocus_glidewire_035"
 
 
@@ -48,7 +48,7 @@ def torus_case(solver: str):
 
 def arch_case(solver: str):
     from drake_cath.anatomy.anatomy import load_anatomy
-    from drake_cath.tools import load_tool
+    from drake_cath.core.tools import load_tool
     anatomy = load_anatomy(DEFAULT_ARCH)
     statics = TelescopingStatics([load_tool(GUIDEWIRE)], 1.25e-3, anatomy.p_WB, anatomy.R_WB,
                                  anatomy.lumen, solver=solver)

@@ -12,8 +12,9 @@ from typing import Optional
 
 import numpy as np
 
-from drake_cath.config import REQUIRED, check_positive, load_typed
-from drake_cath.errors import ConfigError
+from drake_cath.core.config import REQUIRED, check_positive, load_typed
+from drake_cath.core.errors import ConfigError
+from drake_cath.core.paths import TOOLS_DIR
 
 MM = 1e-3
 GRAVITY_M_S2 = 9.81
@@ -149,9 +150,6 @@ def validate_tool(spec: ToolSpec, where: str) -> ToolSpec:
     if spec.kind not in ("guidewire", "catheter"):
         raise ConfigError(f"{where}: 'kind' must be 'guidewire' or 'catheter', got '{spec.kind}'.")
     return spec
-
-
-TOOLS_DIR = Path(__file__).resolve().parent.parent / "models" / "tools"
 
 
 def load_tool(path) -> ToolSpec:

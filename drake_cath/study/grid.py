@@ -29,9 +29,9 @@ import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.common.eigen_geometry import AngleAxis
 
-from drake_cath.config import load_typed
-from drake_cath.errors import ConfigError
-from drake_cath.kinematics import unit
+from drake_cath.core.config import load_typed
+from drake_cath.core.errors import ConfigError
+from drake_cath.core.kinematics import unit
 
 MM = 1e-3
 AXES = ("a_mm", "b_mm", "alpha_deg")
@@ -99,7 +99,7 @@ class RobustSettings:
     # The perturbations [a_mm, b_mm, alpha_deg] a robust plan must work in, besides the
     # nominal anatomy. Empty (the default): on the a and α axes, the ends of the nominal
     # plan's tolerance ranges and the first failing grid points beyond them
-    # (drake_cath.planning.robust.adaptive_samples).
+    # (drake_cath.study.robust.adaptive_samples).
     samples: list[list[float]] = dataclasses.field(default_factory=list)
     # Explored-configuration budget of each robust search (each costs 1 + len(samples)
     # moves, so the scenario's nominal budget would be several times its CPU); null keeps
@@ -108,7 +108,7 @@ class RobustSettings:
     # At most this many searches (each with the budget above): the first plans against the
     # samples the nominal plan already meets and the first other sample, each next one adds
     # the next sample, keeping the last plan that met all of its samples
-    # (drake_cath.planning.robust.plan_robust).
+    # (drake_cath.study.robust.plan_robust).
     rounds: int = 3
 
 

@@ -10,7 +10,7 @@ import csv
 import json
 from pathlib import Path
 
-from drake_cath.study_grid import AXES, AXIS_LABELS, PAPER_RANGES
+from drake_cath.study.grid import AXES, AXIS_LABELS, PAPER_RANGES
 
 CSV_COLUMNS = ("a_mm", "b_mm", "alpha_deg", "group", "success", "failure", "tip_error_mm",
                "steps_run", "steps", "max_penetration_mm", "seconds")
@@ -91,7 +91,7 @@ def format_range(r, axis: str, details: dict | None = None) -> str:
 
 def write_results(out: Path, header: dict, rows: list[dict]) -> dict:
     out.mkdir(parents=True, exist_ok=True)
-    document = {"format": "drake_cath.study/1", "units": {"length": "mm", "angle": "deg"},
+    document = {"format": "drake_cath.study.cli/1", "units": {"length": "mm", "angle": "deg"},
                 **header, "tolerance_ranges": tolerance_ranges(rows),
                 "range_details": range_details(rows), "paper_ranges": PAPER_RANGES,
                 "outcomes": failure_counts(rows), "rows": rows}

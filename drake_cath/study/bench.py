@@ -20,9 +20,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from drake_cath.study_grid import GridSpec, grid_points
+from drake_cath.study.grid import GridSpec, grid_points
+from drake_cath.core.paths import REPO_DIR
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = REPO_DIR
 SCENARIO = REPO / "models" / "scenarios" / "lcca_default.yaml"
 # Steps of the SNOPT bench plan: V(0) of the scenario, then both tools 3 segments further
 # each step (the guided LCCA plan's first 14 steps, and 2 more). Replayed with SNOPT the
@@ -31,8 +32,8 @@ STEPS = 16
 
 
 def bench_plan(folder: Path):
-    from drake_cath.scenario import load_scenario
-    from drake_cath.study_replay import plan_from_controls
+    from drake_cath.planning.scenario import load_scenario
+    from drake_cath.study.replay import plan_from_controls
     scenario = load_scenario(SCENARIO)
     m0 = scenario.initial_segments()
     segments = [[m + 3 * k for m in m0] for k in range(STEPS)]
@@ -44,13 +45,13 @@ def bench_plan(folder: Path):
 
 def lcca_plan(folder: Path):
     from drake_cath.planning.run import plan_scenario
-    from drake_cath.scenario import load_scenario
+    from drake_cath.planning.scenario import load_scenario
     outcome = plan_scenario(load_scenario(SCENARIO))
     return SCENARIO, Path(outcome.plan.write(folder / "lcca_plan.json"))
 
 
 def run(args) -> dict:
-    from drake_cath import study_exec
+    from drake_cath.study import execution as study_exec
     workers = max(2, os.cpu_count() or 2)
     spec = GridSpec()
     spec.joint.pairs = []
@@ -70,7 +71,7 @@ def run(args) -> dict:
 
 
 def _serial_vs_pool(source, points, workers: int) -> dict:
-    from drake_cath import study_exec
+    from drake_cath.study import execution as study_exec
     runs = {"serial": None, "pool": None}
     if source.solver == "fast":
         runs["pool_spawn"] = "spawn"

@@ -9,21 +9,21 @@ paper-mode run and a guided run are deterministic, so repeats only measure time.
 """
 
 import statistics
-from pathlib import Path
 
 from drake_cath.planning.run import load_scenario_anatomy, plan_scenario, with_overrides
-from drake_cath.scenario import load_scenario
+from drake_cath.planning.scenario import load_scenario
+from drake_cath.core.paths import SCENARIOS_DIR
 
 # The paper explored 100 configurations; the guided mode uses the scenario's budget.
 PAPER_BUDGET = 100
-SCENARIO = Path(__file__).resolve().parents[2] / "models" / "scenarios" / "lcca_default.yaml"
+SCENARIO = SCENARIOS_DIR / "lcca_default.yaml"
 
 
 def _fast_available() -> bool:
     import numpy as np
 
-    from drake_cath.statics import TelescopingStatics
-    from drake_cath.tools import load_tool
+    from drake_cath.statics.telescoping import TelescopingStatics
+    from drake_cath.core.tools import load_tool
     try:
         TelescopingStatics([load_tool("radifocus_glidewire_035")], 1.25e-3, np.zeros(3),
                            np.eye(3), solver="fast")

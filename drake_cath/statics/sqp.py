@@ -38,9 +38,9 @@ import numpy as np
 from pydrake.solvers import SnoptSolver
 from scipy.linalg.lapack import dpotrf, dsyevr, dtrtrs
 
-from drake_cath import fast_kernels as fk
-from drake_cath import fast_qp
-from drake_cath.fast_field import CompiledSmoothLumen
+from drake_cath.statics import kernels as fk
+from drake_cath.statics import qp as fast_qp
+from drake_cath.anatomy.compiled_field import CompiledSmoothLumen
 
 ARMIJO = 1e-4
 # Merit changes below this (relative) are rounding: at the solution a tiny step must not be
@@ -396,7 +396,7 @@ def _refusal(statics, problem) -> Optional[str]:
 def solve_fast(statics, problem, warm_start, start_time: float,
                options: Optional[FastOptions] = None):
     """SQP on the statics problem; SNOPT on the MathematicalProgram if it fails."""
-    from drake_cath.statics import _status_text
+    from drake_cath.statics.telescoping import _status_text
     guess = statics.initial_guess(problem, warm_start).ravel()
     refusal = _refusal(statics, problem)
     if refusal is not None:

@@ -206,8 +206,8 @@ def adaptive_samples(rows, tolerance_mm: float, axes=("a_mm", "b_mm", "alpha_deg
     The axial shift b moves the target along the insertion while an open-loop tip stays
     where the insertion put it in the world, so the b samples (the range with them) may span
     at most 2ε: samples further apart cannot all be met within ε. The nearer miss wins."""
-    from drake_cath.study_grid import AXES
-    from drake_cath.study_report import axis_rows, tolerance_range
+    from drake_cath.study.grid import AXES
+    from drake_cath.study.report import axis_rows, tolerance_range
 
     def near_miss(row) -> bool:
         e = row["tip_error_mm"]
@@ -251,13 +251,13 @@ class RobustOutcome:
 def plan_robust(scenario_path, spec, out_path, *, solver=None, nominal_plan=None,
                 nominal_rows=None, progress=None) -> RobustOutcome:
     """Plans the scenario robustly to the grid spec's samples and writes the plan file."""
-    from drake_cath.errors import PlanningError
+    from drake_cath.core.errors import PlanningError
     from drake_cath.planning import run as planning_run
     from drake_cath.planning.guided import GuidedSearch, build_geodesic
     from drake_cath.planning.rrt import PaperRRT
-    from drake_cath.scenario import build_statics, load_scenario
-    from drake_cath.study_grid import CoronalFrame
-    from drake_cath.study_replay import perturbed_anatomy
+    from drake_cath.planning.scenario import build_statics, load_scenario
+    from drake_cath.study.grid import CoronalFrame
+    from drake_cath.study.replay import perturbed_anatomy
 
     scenario = planning_run.with_overrides(
         load_scenario(scenario_path), solver=solver,
@@ -295,7 +295,7 @@ def plan_robust(scenario_path, spec, out_path, *, solver=None, nominal_plan=None
 
     seed_path = None
     if nominal_plan is not None:
-        from drake_cath.planning.plan_file import read_plan
+        from drake_cath.core.plan_file import read_plan
         seed_path = planning_run.plan_controls(read_plan(nominal_plan))
 
     def search(subset):

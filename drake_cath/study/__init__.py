@@ -1,0 +1,2 @@
+"""The robustness study: perturbation grids, open-loop replay, pool/Ray execution, reports and
+robust planning."""
