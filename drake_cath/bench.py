@@ -10,6 +10,12 @@ import json
 import os
 import platform
 import sys
+from importlib.metadata import version
+
+import numpy as np
+from threadpoolctl import threadpool_info
+
+import drake_cath
 
 SUITES = {
     "statics": "drake_cath.statics.bench",
@@ -20,12 +26,8 @@ SUITES = {
 
 
 def machine_info() -> dict:
-    import numpy as np
-    from threadpoolctl import threadpool_info
 
-    import drake_cath
     try:
-        from importlib.metadata import version
         drake_version = version("drake")
     except Exception:  # noqa: BLE001 - informational only
         drake_version = "unknown"

@@ -95,15 +95,14 @@ def test_fast_and_snopt_moves_agree_where_the_wire_leaves_the_catheter(arch):
     it leaves the catheter next to the LSA's mouth. Two equilibria are close there (a secant
     predictor once led the fast path to one 11 mm from SNOPT's); from the same warm starts
     both solvers must find the same shapes at every move."""
-    from drake_cath.planning import run
-    from drake_cath.planning.scenario import build_statics, load_scenario
+    from drake_cath.planning.scenario import build_statics, load_scenario, with_overrides
     scenario = load_scenario(YAML.parents[1] / "scenarios" / "lcca_default.yaml")
     tools = scenario.tool_specs()
     m0 = scenario.initial_segments()[0]
     moves = [[m, m] for m in range(m0, 44, 3)] + [[46, 43]]
     tips = {}
     for solver in ("fast", "snopt"):
-        statics = build_statics(run.with_overrides(scenario, solver=solver), arch, tools)
+        statics = build_statics(with_overrides(scenario, solver=solver), arch, tools)
         previous, tips[solver] = None, []
         for segments in moves:
             previous = statics.move(previous, segments, [0.0, 0.0])

@@ -11,7 +11,6 @@ from drake_cath.cli import main
 from drake_cath.core.errors import ConfigError
 from drake_cath.core.plan_file import read_plan
 from drake_cath.planning.planner import replay_steps
-from drake_cath.planning.run import plan_controls
 from drake_cath.planning.scenario import build_statics, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -70,7 +69,7 @@ def test_plan_reaches_writes_plan_and_replays_from_v0(tmp_path, straight_target_
     scenario = load_scenario(path)
     from drake_cath.anatomy.anatomy import load_anatomy
     statics = build_statics(scenario, load_anatomy(ARCH))
-    segments, rotations = plan_controls(plan)
+    segments, rotations = plan.controls()
     results = replay_steps(statics, segments, rotations)
     tips = np.array([r.p_tip_W for r in results]) / MM
     assert np.max(np.linalg.norm(tips - np.array([s.tip_mm for s in plan.steps]), axis=1)) <= 0.1
@@ -196,11 +195,11 @@ def test_guided_reaches_lcca_on_default_arch_without_entering_lsa(tmp_path):
     assert plan.extra["verification"]["solver"] == "snopt"
     assert plan.extra["verification"]["agreed"]
     from drake_cath.anatomy.anatomy import load_anatomy
-    from drake_cath.planning.run import with_overrides
+    from drake_cath.planning.scenario import with_overrides
     scenario = with_overrides(load_scenario(scenario_path), solver="fast")
     anatomy = load_anatomy(scenario.anatomy_path())
     statics = build_statics(scenario, anatomy)
-    results = replay_steps(statics, *plan_controls(plan))
+    results = replay_steps(statics, *plan.controls())
     assert len(results) == len(plan.steps) and all(r.success for r in results)
     lsa = next(a for a in anatomy.avoid if a.name == "LSA")
     for step, r in zip(plan.steps, results):
@@ -216,7 +215,7 @@ def test_a_tip_held_beside_the_target_is_reported_as_such():
     from drake_cath.anatomy.anatomy import load_anatomy
     from drake_cath.planning.cli import _beside_the_target
     from drake_cath.planning.planner import Task
-    from drake_cath.planning.run import best_tip_miss
+    from drake_cath.planning.plan_builder import best_tip_miss
     anatomy = load_anatomy(ARCH)
     task = Task.from_anatomy(anatomy)
     q, eps_mm = task.p_W_target, task.tolerance_m / MM
@@ -250,9 +249,9 @@ def test_the_smooth_field_reaches_as_far_as_the_tools(tmp_path):
     """Past the field's reach the smooth distance reads 'outside', a wall the mesh does not
     have. Its default reach (the bundled tools' 100 mm travel + 20 mm) covers a wire started
     12.5 mm in; one started 30 mm in reaches 130 mm, so its field goes to 130 + 20 mm."""
-    from drake_cath.anatomy.anatomy import default_reach_m
-    from drake_cath.planning.run import field_reach_m, load_scenario_anatomy, tools_reach_m
-    assert default_reach_m() == pytest.approx(120 * MM)
+    from drake_cath.anatomy.anatomy import DEFAULT_REACH_M
+    from drake_cath.planning.setup import field_reach_m, load_scenario_anatomy, tools_reach_m
+    assert DEFAULT_REACH_M == pytest.approx(120 * MM)
     for insertion_mm, tools_mm, field_mm in ((12.5, 112.5, 120.0), (30.0, 130.0, 150.0)):
         scenario = load_scenario(_scenario(tmp_path, name=f"s{insertion_mm:g}",
                                            initial_insertion_mm=[insertion_mm]))
@@ -266,8 +265,8 @@ def test_the_smooth_field_reaches_as_far_as_the_tools(tmp_path):
 def test_an_anatomy_whose_field_stops_short_of_the_tools_is_refused(tmp_path):
     from drake_cath.anatomy.anatomy import load_anatomy
     from drake_cath.core.errors import PlanningError
-    from drake_cath.planning.run import prepare
+    from drake_cath.planning.setup import make_setup
     scenario = load_scenario(_scenario(tmp_path, initial_insertion_mm=[30.0]))
     short = load_anatomy(ARCH, reach_m=0.1)
     with pytest.raises(PlanningError, match=r"field reaches 100\.0 mm .* tools reach 130\.0 mm"):
-        prepare(scenario, short)
+        make_setup(scenario, short)

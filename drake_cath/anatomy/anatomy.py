@@ -5,24 +5,24 @@ from the YAML. A robustness study perturbs the vessels by X_AAp: the vessels sit
 X_WAp = X_WA · X_AAp, while the tools' base stays at the nominal start X_WA · p_A_start
 (the introducer does not move with the patient's vessels).
 
-The smooth field is built once in frame A (metres) and cached; a perturbed anatomy reuses it
-by transforming query points into A (distance is invariant under rigid motion), so its cache
-key holds the mesh, region and resolution but not the pose.
+The smooth field is built once in frame A (metres) and cached; a perturbed anatomy
+(`Anatomy.moved`) reuses it by transforming query points into A (distance is invariant under
+rigid motion), so its cache key holds the mesh, region and resolution but not the pose.
 """
 
+import copy
 import dataclasses
-import functools
 
 import numpy as np
 import trimesh
 from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_cath.anatomy import mesh_io, sdf
+from drake_cath.anatomy.scene import add_to_meshcat, register_in_scene_graph
 from drake_cath.anatomy.spec import AnatomySpec, load_anatomy_spec
 from drake_cath.core.errors import AnatomyError, ConfigError
-from drake_cath.core.paths import TOOLS_DIR
+from drake_cath.core.units import MM
 
-MM = 1e-3
 # The smooth field's grid spacing comes from the anatomy: a fraction of the smallest lumen
 # radius at the landmarks, and fine enough for the facet edges. The exact distance has a
 # kink (a jump |Δn| in its gradient) on the medial sheet of every facet edge, and a cubic
@@ -37,10 +37,15 @@ SPACING_BOUNDS_M = (0.3 * MM, 0.6 * MM)
 # The field is exact (up to the spline error) to this depth outside the wall.
 BAND_M = 3.1 * MM
 REACH_MARGIN_M = 20 * MM
+# The field's reach from the start when the caller gives none: the bundled tools' travel
+# (models/tools/*.yaml: 100 mm) plus the margin. A scenario whose tools reach farther asks
+# for its own (planning.scenario.field_reach_m).
+DEFAULT_REACH_M = 100 * MM + REACH_MARGIN_M
 
 
 @dataclasses.dataclass
-class AvoidRegionW:
+class AvoidSphere:
+    """A region no node of any tool may enter: a ball in the world frame."""
     name: str
     center_W: np.ndarray  # m
     radius_m: float
@@ -52,14 +57,6 @@ def pose_from_spec(spec: AnatomySpec) -> RigidTransform:
                           f"rpy_deg [r, p, y].")
     return RigidTransform(RollPitchYaw(np.radians(spec.X_WA.rpy_deg)),
                           np.asarray(spec.X_WA.translation, float) * MM)
-
-
-def default_reach_m() -> float:
-    """The longest travel of the bundled tools plus a margin for perturbations."""
-    from drake_cath.core.tools import load_tool
-    travel = [load_tool(p).travel_mm for p in
-              sorted(TOOLS_DIR.glob("*.yaml"))]
-    return max(travel or [100.0]) * MM + REACH_MARGIN_M
 
 
 def _weighted_quantile(values, weights, q: float) -> float:
@@ -122,15 +119,12 @@ class Anatomy:
         self.report = report
         self.sha256 = sha256
         self.X_WA = X_WA  # nominal
-        self.X_AAp = X_AAp if X_AAp is not None else RigidTransform()
-        self.X_WAp = X_WA @ self.X_AAp  # where the vessels are
         self.mesh_A = trimesh.Trimesh(mesh_mm.vertices * MM, mesh_mm.faces, process=False)
-        self.mesh_W = self.mesh_A.copy()
-        self.mesh_W.apply_transform(self.X_WAp.GetAsMatrix4())
         self._exact_A = sdf.IglExactDistance(self.mesh_A.vertices, self.mesh_A.faces)
         self._reach_m = reach_m
         self._spacing_m = spacing_m
         self._use_cache = use_cache
+        self._field = None
 
         where = spec.name
         self.start_A = _point(spec.start.point, "start.point", where) * MM
@@ -141,11 +135,33 @@ class Anatomy:
         self.p_WB = X_WA @ self.start_A
         self.R_WB = X_WA.rotation().matrix() @ R_AB
         self.target_A = _point(spec.target.point, "target.point", where) * MM
-        self.p_W_target = self.X_WAp @ self.target_A
         self.target_tolerance_m = spec.target.tolerance_mm * MM
-        self.avoid = [AvoidRegionW(a.name, self.X_WAp @ (_point(a.center, f"avoid '{a.name}'",
-                                                               where) * MM), a.radius_mm * MM)
-                      for a in spec.avoid]
+        self._avoid_A = [(a.name, _point(a.center, f"avoid '{a.name}'", where) * MM,
+                          a.radius_mm * MM) for a in spec.avoid]
+        self._place(X_AAp if X_AAp is not None else RigidTransform())
+
+    def _place(self, X_AAp: RigidTransform):
+        """Puts the vessels at X_WAp = X_WA · X_AAp: everything that lives in the world."""
+        self.X_AAp = X_AAp
+        self.X_WAp = self.X_WA @ X_AAp
+        self.mesh_W = self.mesh_A.copy()
+        self.mesh_W.apply_transform(self.X_WAp.GetAsMatrix4())
+        self.p_W_target = self.X_WAp @ self.target_A
+        self.avoid = [AvoidSphere(name, self.X_WAp @ center_A, radius)
+                      for name, center_A, radius in self._avoid_A]
+        self._lumen = None
+
+    def moved(self, X_AAp: RigidTransform) -> "Anatomy":
+        """This anatomy with its vessels moved further by X_AAp (X_WAp = X_WA · X_AAp).
+
+        It shares the mesh, the exact-distance tree and the smooth field (all in frame A, so
+        unchanged by a rigid motion) and recomputes only what lives in the world: the mesh in
+        W, the target, the avoid regions and the lumen. The tools' base (p_WB, R_WB) stays at
+        the nominal introducer. Loading it from its YAML would read and check the mesh again
+        (~1 s); this costs a few milliseconds."""
+        view = copy.copy(self)
+        view._place(self.X_AAp @ X_AAp)
+        return view
 
     # -- landmarks ----------------------------------------------------------------------------
     def landmarks_A(self) -> dict[str, np.ndarray]:
@@ -197,7 +213,7 @@ class Anatomy:
         return float(np.clip(spacing, *SPACING_BOUNDS_M))
 
     def field_region_A(self) -> tuple[np.ndarray, np.ndarray, float]:
-        reach = self._reach_m if self._reach_m is not None else default_reach_m()
+        reach = self._reach_m if self._reach_m is not None else DEFAULT_REACH_M
         lo, hi = self.mesh_A.bounds
         margin = 2 * BAND_M
         box_lo = np.maximum(self.start_A - reach, lo - margin)
@@ -211,29 +227,28 @@ class Anatomy:
                                  reach=reach, use_cache=self._use_cache, rebuild=rebuild,
                                  seed_direction=self.spec.start.direction,
                                  behind=REACH_MARGIN_M)
-        self.__dict__["field"] = field
-        self.__dict__.pop("lumen", None)
+        self._field, self._lumen = field, None
         return field
 
-    @functools.cached_property
+    @property
     def field(self) -> sdf.SmoothSignedDistance:
         """The smooth field in frame A (from the disk cache when it is there)."""
-        return self.build_field()
+        return self._field if self._field is not None else self.build_field()
 
-    @functools.cached_property
+    @property
     def lumen(self) -> SmoothLumen:
         """The smooth signed distance (built on first use, then cached on disk)."""
-        return SmoothLumen(self.field, self.X_WAp)
+        if self._lumen is None:
+            self._lumen = SmoothLumen(self.field, self.X_WAp)
+        return self._lumen
 
     # -- Drake --------------------------------------------------------------------------------
     def register_in_scene_graph(self, scene_graph, source_id=None, name: str | None = None,
                                 rgba=(0.85, 0.25, 0.25, 0.35)):
-        from drake_cath.anatomy.scene import register_in_scene_graph
         return register_in_scene_graph(self, scene_graph, source_id=source_id, name=name,
                                        rgba=rgba)
 
     def add_to_meshcat(self, meshcat, path: str = "anatomy", rgba=(0.85, 0.25, 0.25, 0.35)):
-        from drake_cath.anatomy.scene import add_to_meshcat
         return add_to_meshcat(self, meshcat, path=path, rgba=rgba)
 
 

@@ -40,7 +40,12 @@ import trimesh
 import yaml
 from scipy.optimize import brentq
 
-from drake_cath.anatomy.arch_mesh import SAMPLE_SPACING_MM, Tube, mesh_tubes, resample_polyline
+from drake_cath.anatomy.arch_mesh import (
+    SAMPLE_SPACING_MM,
+    Tube,
+    mesh_tubes,
+    resample_polyline,
+)
 from drake_cath.core.errors import DrakeCathError
 from drake_cath.core.kinematics import unit
 

@@ -13,6 +13,11 @@ import time
 import warnings
 
 import numpy as np
+import trimesh
+
+from drake_cath.anatomy.anatomy import load_anatomy
+from drake_cath.anatomy.scene import DrakeExactDistance
+from drake_cath.anatomy.spec import load_anatomy_spec
 from drake_cath.core.paths import REPO_DIR
 
 MM = 1e-3
@@ -26,7 +31,6 @@ ANATOMIES = {
 def wall_points(anatomy, n: int, depth_m: float = 3 * MM, seed: int = 0) -> np.ndarray:
     """Random points (world frame) within `depth_m` of the wall, on either side, where the
     fine field is defined (within the tools' reach)."""
-    import trimesh
     rng = np.random.default_rng(seed)
     mesh = anatomy.mesh_W
     kept = []
@@ -61,8 +65,6 @@ def _median_time(fn, repeats):
 
 
 def bench_anatomy(yaml_path, repeats=5, points=20000, drake_points=400) -> dict:
-    from drake_cath.anatomy.anatomy import load_anatomy
-    from drake_cath.anatomy.scene import DrakeExactDistance
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -119,7 +121,6 @@ def run(args) -> dict:
     results = {}
     for name, path in ANATOMIES.items():
         try:
-            from drake_cath.anatomy.spec import load_anatomy_spec
             if not load_anatomy_spec(path).mesh_path().is_file():
                 results[name] = {"skipped": "mesh not found"}
                 continue

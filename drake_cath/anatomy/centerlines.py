@@ -32,6 +32,7 @@ import trimesh
 from scipy import ndimage
 from skimage import measure
 
+from drake_cath.anatomy import mesh_io
 from drake_cath.anatomy.arch_mesh import decimate
 from drake_cath.anatomy.spec import AnatomySpec
 from drake_cath.core.errors import AnatomyError
@@ -237,7 +238,6 @@ def vmtk_centerlines(mesh_mm: trimesh.Trimesh, source_mm, targets_mm: dict,
 def _spec_and_mesh(anatomy_or_spec):
     """(spec, mesh in mm in frame A, mesh digest) from an Anatomy or an AnatomySpec."""
     if isinstance(anatomy_or_spec, AnatomySpec):
-        from drake_cath.anatomy import mesh_io
 
         spec = anatomy_or_spec
         mesh, _ = mesh_io.load_mesh(spec.mesh_path(), spec.units)

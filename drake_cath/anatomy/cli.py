@@ -13,9 +13,14 @@ import sys
 import warnings
 from pathlib import Path
 
+import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.collections import PolyCollection
 
 from drake_cath.anatomy.anatomy import Anatomy, load_anatomy
+from drake_cath.anatomy.bench import wall_points
+from drake_cath.anatomy.centerlines import branch_radii, centerline_polylines
 from drake_cath.core.errors import DrakeCathError
 
 MM = 1e-3
@@ -49,22 +54,15 @@ def _stdout_to_stderr():
 
 
 def branch_report(anatomy: Anatomy) -> tuple[list[dict], str]:
-    """Branch radii from the centerline module when it is installed, else from the YAML
-    branch points (their inscribed radius measured on the mesh)."""
+    """Branch radii from the centrelines (VMTK's, or the YAML's Slicer files) when they can
+    be had, else from the YAML branch points (their inscribed radius measured on the mesh)."""
     try:
-        from drake_cath.anatomy.centerlines import branch_radii
-    except ImportError:
-        branch_radii = None
-    if branch_radii is not None:
-        try:
-            with _stdout_to_stderr():
-                rows = branch_radii(anatomy)
-            return [{k: (float(v) if k == "radius_mm" else v) for k, v in row.items()}
-                    for row in rows], "drake_cath.anatomy.centerlines"
-        except DrakeCathError as e:
-            source = f"unavailable ({e})"
-    else:
-        source = "unavailable"
+        with _stdout_to_stderr():
+            rows = branch_radii(anatomy)
+        return [{k: (float(v) if k == "radius_mm" else v) for k, v in row.items()}
+                for row in rows], "drake_cath.anatomy.centerlines"
+    except DrakeCathError as e:
+        source = f"unavailable ({e})"
     rows = []
     for b in anatomy.spec.branches:
         row = {"name": b.name, "radius_mm": b.radius_mm}
@@ -106,7 +104,6 @@ def inspect_report(anatomy: Anatomy) -> dict:
 def sdf_report(anatomy: Anatomy, points: int = 5000) -> dict:
     """The smooth field's resolution and its error against the exact distance at random
     points within 3 mm of the wall (both sides) in the region the tools can reach."""
-    from drake_cath.anatomy.bench import wall_points
     field = anatomy.field
     p = wall_points(anatomy, points)
     error = anatomy.lumen.signed_distance(p)[0] - anatomy.exact_signed_distance(p)
@@ -146,10 +143,6 @@ def _view_axes(anatomy: Anatomy) -> np.ndarray:
 
 def _centerline_curves(anatomy: Anatomy) -> dict[str, np.ndarray]:
     try:
-        from drake_cath.anatomy.centerlines import centerline_polylines
-    except ImportError:
-        return {}
-    try:
         with _stdout_to_stderr():
             return centerline_polylines(anatomy)
     except DrakeCathError:
@@ -170,10 +163,7 @@ def _grouped(points: dict[str, np.ndarray]) -> dict[tuple, np.ndarray]:
 
 
 def write_png(anatomy: Anatomy, report: dict, path):
-    import matplotlib
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.collections import PolyCollection
 
     axes_A = _view_axes(anatomy)
     points = {n: np.array(v["point_mm"]) for n, v in report["landmarks"].items()}

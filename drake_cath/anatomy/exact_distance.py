@@ -1,5 +1,6 @@
 """Exact signed distance to a closed triangle mesh (libigl AABB + pseudonormal sign)."""
 
+import igl
 import numpy as np
 
 
@@ -13,7 +14,6 @@ class IglExactDistance:
     """
 
     def __init__(self, vertices, faces):
-        import igl
         self.V = np.ascontiguousarray(vertices, float)
         self.F = np.ascontiguousarray(faces, np.int64)
         self.tree = igl.AABB()

@@ -10,8 +10,15 @@ import io
 
 import numpy as np
 from pydrake.common import MemoryFile
-from pydrake.geometry import (GeometryInstance, InMemoryMesh, MakePhongIllustrationProperties,
-                              Mesh, ProximityProperties, Rgba, SceneGraph)
+from pydrake.geometry import (
+    GeometryInstance,
+    InMemoryMesh,
+    MakePhongIllustrationProperties,
+    Mesh,
+    ProximityProperties,
+    Rgba,
+    SceneGraph,
+)
 from pydrake.systems.framework import DiagramBuilder
 
 

@@ -33,10 +33,19 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy import ndimage
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
 
 from drake_cath.anatomy.exact_distance import IglExactDistance  # noqa: F401 (re-export)
-from drake_cath.anatomy.sdf_fine import (TARGET_ERROR_M, FineLevel, fine_level,
-                                         kink_error_per_jump, kink_jump)
+from drake_cath.anatomy.sdf_fine import (
+    TARGET_ERROR_M,
+    FineLevel,
+    fine_level,
+    kink_error_per_jump,
+    kink_jump,
+    quasi_interpolate,
+)
 
 FORMAT_VERSION = 5
 # A cubic B-spline misses a kink with slope jump |Δn| by up to this times |Δn| h (1D).
@@ -52,18 +61,6 @@ def _bspline_weights(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     w = np.stack([s * s * s, 3 * t3 - 6 * t2 + 4, -3 * t3 + 3 * t2 + 3 * t + 1, t3], axis=1) / 6
     dw = np.stack([-s * s, 3 * t2 - 4 * t, -3 * t2 + 2 * t + 1, t2], axis=1) / 2
     return w, dw
-
-
-def _quasi_interpolate(samples: np.ndarray, axes: tuple[int, ...]) -> np.ndarray:
-    """Applies (-1, 8, -1)/6 along each axis; each output is one node shorter at both ends."""
-    c = samples
-    for axis in axes:
-        n = c.shape[axis]
-        lo = np.take(c, np.arange(0, n - 2), axis=axis)
-        mid = np.take(c, np.arange(1, n - 1), axis=axis)
-        hi = np.take(c, np.arange(2, n), axis=axis)
-        c = (8.0 * mid - lo - hi) / 6.0
-    return c
 
 
 _OFFSETS_CACHE: dict[tuple, np.ndarray] = {}
@@ -330,7 +327,7 @@ class SmoothSignedDistance:
         for k in range(0, len(bricks), 2048):  # bounded memory: 2048 bricks at a time
             flat = (brick_base[k:k + 2048, None] + local_offset[None, :]).reshape(-1)
             samples = values[np.searchsorted(unique, flat)].reshape(-1, B + 5, B + 5, B + 5)
-            coeffs[k:k + 2048] = _quasi_interpolate(samples, axes=(1, 2, 3))
+            coeffs[k:k + 2048] = quasi_interpolate(samples, axes=(1, 2, 3))
             # Only cells that can hold a point within the band of the wall need the target.
             corners = np.abs(samples[:, 2:B + 3, 2:B + 3, 2:B + 3])
             for axis in (1, 2, 3):
@@ -340,7 +337,7 @@ class SmoothSignedDistance:
             kink_error[k:k + 2048] = np.where(near_wall,
                                               KINK_ERROR_PER_JUMP * kink_jump(samples), 0.0)
         del unique, values
-        coarse = _quasi_interpolate(coarse_samples, axes=(0, 1, 2))
+        coarse = quasi_interpolate(coarse_samples, axes=(0, 1, 2))
         field = cls(box_lo, h, B, brick_index, coeffs, coarse, band)
         fine_queries = 0
         if tolerance is not None and len(bricks):
@@ -379,10 +376,6 @@ class SmoothSignedDistance:
 
 def _reachable(lumen, box_lo, H, seed, reach, band):
     """Bricks within `reach` of `seed` along lumen bricks, dilated by the band."""
-    from scipy import ndimage
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import dijkstra
-
     cells = np.argwhere(lumen)
     reached = np.zeros(lumen.shape, bool)
     if len(cells) == 0:

@@ -28,6 +28,8 @@ import math
 import numpy as np
 from scipy import ndimage
 
+from drake_cath.anatomy.compiled_field import tricubic
+
 MM = 1e-3
 TARGET_ERROR_M = 0.05 * MM
 # The tensor spline misses oblique and crossing creases by up to ~1.2x its 1D error (measured
@@ -111,7 +113,6 @@ def _coarse_at(field, u):
     """The coarse spline at grid coordinates u (n, 3). A point on the face of an inactive
     brick is evaluated in the active cell on the other side (t = 1), so the value depends
     on the point only."""
-    from drake_cath.statics import kernels as fk
     cell = np.floor(u).astype(np.int64)
     t = u - cell
 
@@ -135,7 +136,7 @@ def _coarse_at(field, u):
     base = ids[ok] * field._strides[0] * (field.brick + 3) + (cell[ok] - brick * field.brick) \
         @ field._strides
     # The compiled kernel of the fast statics: the same spline, ~20x cheaper than numpy here.
-    value[ok] = fk.tricubic(field.coeffs.reshape(-1), base, field.brick + 3, t[ok], field.h,
+    value[ok] = tricubic(field.coeffs.reshape(-1), base, field.brick + 3, t[ok], field.h,
                             False)[0]
     return value, ok
 
@@ -169,10 +170,21 @@ def _refined_tiles(needed_cells, all_tiles, grid, ratio, T):
     return refined
 
 
+def quasi_interpolate(samples: np.ndarray, axes: tuple[int, ...]) -> np.ndarray:
+    """Applies (-1, 8, -1)/6 along each axis; each output is one node shorter at both ends."""
+    c = samples
+    for axis in axes:
+        n = c.shape[axis]
+        lo = np.take(c, np.arange(0, n - 2), axis=axis)
+        mid = np.take(c, np.arange(1, n - 1), axis=axis)
+        hi = np.take(c, np.arange(2, n), axis=axis)
+        c = (8.0 * mid - lo - hi) / 6.0
+    return c
+
+
 def fine_level(field, exact_distance, bricks, kink_error, tolerance, chunk) -> FineLevel:
     """The correction spline for the field's active `bricks` (n, 3), from the coarse cells'
     predicted errors `kink_error` (n, B, B, B) (m)."""
-    from drake_cath.anatomy import sdf
     B, T = field.brick, TILE_CELLS
     per_brick = B // T
     n = len(bricks)
@@ -249,5 +261,5 @@ def fine_level(field, exact_distance, bricks, kink_error, tolerance, chunk) -> F
         ids = np.where(ids >= 0, ids, m)
         samples = V[ids * (W + 1) ** 3 + within[None, :]].reshape(-1, W + 5, W + 5, W + 5)
         coeffs[k:k + 2048] = np.where(keep[k:k + 2048],
-                                      sdf._quasi_interpolate(samples, axes=(1, 2, 3)), 0.0)
+                                      quasi_interpolate(samples, axes=(1, 2, 3)), 0.0)
     return FineLevel(ratio, T, tile_index, coeffs, queries=queries)

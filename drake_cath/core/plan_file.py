@@ -5,10 +5,14 @@ studies. JSON, lengths in mm, angles in degrees; lists indexed by tool follow `t
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from drake_cath.core.errors import DrakeCathError
+from drake_cath.core.units import MM
 
 PLAN_FORMAT = "drake_cath.plan/1"
 
@@ -55,6 +59,24 @@ class Plan:
     @property
     def tool_names(self) -> list[str]:
         return [t["name"] for t in self.tools]
+
+    def controls(self) -> tuple[list[list[int]], list[list[float]]]:
+        """(segments per tool, rotations per tool in rad), one entry per step: what the
+        statics and the planner take."""
+        return ([list(s.segments) for s in self.steps],
+                [[math.radians(t) for t in s.rotation_deg] for s in self.steps])
+
+    def configurations_m_rad(self) -> np.ndarray:
+        """(steps, 2 × tools): per tool its insertion (m) then its rotation (rad), the layout
+        of the diagram's `configuration_m_rad` port."""
+        l_m = self.segment_length_mm * MM
+        return np.array([[value for m, theta in zip(s.segments, s.rotation_deg)
+                          for value in (m * l_m, math.radians(theta))] for s in self.steps],
+                        float).reshape(len(self.steps), 2 * len(self.tools))
+
+    def tips_m(self) -> np.ndarray:
+        """(steps, 3) the planned tip positions in the world frame (m)."""
+        return np.array([s.tip_mm for s in self.steps], float) * MM
 
 
 _REQUIRED_KEYS = ("segment_length_mm", "tools", "anatomy", "start", "goal", "steps", "result")

@@ -10,9 +10,14 @@ paper-mode run and a guided run are deterministic, so repeats only measure time.
 
 import statistics
 
-from drake_cath.planning.run import load_scenario_anatomy, plan_scenario, with_overrides
-from drake_cath.planning.scenario import load_scenario
+import numpy as np
+
 from drake_cath.core.paths import SCENARIOS_DIR
+from drake_cath.core.tools import load_tool
+from drake_cath.planning.run import plan_scenario
+from drake_cath.planning.scenario import load_scenario, with_overrides
+from drake_cath.planning.setup import load_scenario_anatomy
+from drake_cath.statics.telescoping import TelescopingStatics
 
 # The paper explored 100 configurations; the guided mode uses the scenario's budget.
 PAPER_BUDGET = 100
@@ -20,10 +25,7 @@ SCENARIO = SCENARIOS_DIR / "lcca_default.yaml"
 
 
 def _fast_available() -> bool:
-    import numpy as np
 
-    from drake_cath.statics.telescoping import TelescopingStatics
-    from drake_cath.core.tools import load_tool
     try:
         TelescopingStatics([load_tool("radifocus_glidewire_035")], 1.25e-3, np.zeros(3),
                            np.eye(3), solver="fast")

@@ -3,18 +3,35 @@ target, and write DIR/plan.json, DIR/tree.json (the explored tree), DIR/replay.h
 and DIR/plan.png (the paper's Fig. 4 views). Exit 0 only when the goal was reached."""
 
 import argparse
-import importlib
 import math
 import sys
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+)
+from rich.table import Table
 
+from drake_cath.core.units import MM
 from drake_cath.planning import run as planning_run
-from drake_cath.planning.scenario import PLANNER_MODES, REFERENCE_SOLVERS, SOLVERS, load_scenario
+from drake_cath.planning.scenario import (
+    PLANNER_MODES,
+    REFERENCE_SOLVERS,
+    SOLVERS,
+    load_scenario,
+    with_overrides,
+)
+from drake_cath.planning.setup import make_setup
+from drake_cath.viz.figures import plot_plan
+from drake_cath.viz.replay import write_replay
 
-MM = 1e-3
 EXIT_NOT_REACHED = 1
 
 
@@ -41,32 +58,20 @@ def register(subparsers):
     p.set_defaults(func=run)
 
 
-def _viz(name: str):
-    try:
-        return importlib.import_module(f"drake_cath.viz.{name}")
-    except ModuleNotFoundError as e:
-        if e.name in (f"drake_cath.viz.{name}", "drake_cath.viz"):
-            return None
-        raise
-
-
 def _progress():
-    from rich.console import Console
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                               TimeElapsedColumn)
     return Progress(TextColumn("[bold]planning"), BarColumn(), MofNCompleteColumn(),
                     TextColumn("explored  best tip distance {task.fields[best]}"),
                     TimeElapsedColumn(), console=Console(stderr=True), transient=False)
 
 
 def run(args: argparse.Namespace) -> int:
-    scenario = planning_run.with_overrides(
+    scenario = with_overrides(
         load_scenario(args.scenario), mode=args.mode, seed=args.seed, solver=args.solver,
         max_explored=args.max_explored, time_budget_s=args.time_budget,
         verify_with=args.verify_with)
     out = Path(args.out)
-    # Loading and checking happen before the progress bar: a bad target is refused here.
-    anatomy, *_ = planning_run.prepare(scenario)
+    # The world is built before the progress bar: a bad target is refused here.
+    setup = make_setup(scenario)
     with _progress() as progress:
         bar = progress.add_task("plan", total=scenario.planner.max_explored, best="-")
 
@@ -78,8 +83,7 @@ def run(args: argparse.Namespace) -> int:
             if args.verbose and planners:
                 progress.console.print(_attempt_line(planners[0]), highlight=False)
 
-        outcome = planning_run.plan_scenario(scenario, anatomy, progress=report,
-                                             on_ready=planners.append)
+        outcome = planning_run.plan(setup, progress=report, on_ready=planners.append)
     notes = []
     if args.check_with:
         check = planning_run.cross_check(outcome, args.check_with)
@@ -91,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     written = [outcome.plan.write(out / "plan.json"),
                planning_run.write_tree(outcome.result, outcome.plan, out / "tree.json")]
     if not args.no_viz:
-        written += _write_views(outcome, out, notes)
+        written += _write_views(outcome, out)
     verification = outcome.plan.extra.get("verification")
     if verification is not None:
         notes.append(_verification_note(verification))
@@ -128,28 +132,15 @@ def _attempt_line(planner) -> str:
             f"θ=[{rotation}] deg  {what}  ({planner.elapsed_s():.1f} s)")
 
 
-def _write_views(outcome, out: Path, notes: list) -> list:
-    written = []
-    replay, figures = _viz("replay"), _viz("figures")
-    if replay is not None and hasattr(replay, "write_replay"):
-        written.append(replay.write_replay(outcome.plan, outcome.anatomy, outcome.statics,
-                                           out / "replay.html"))
-    else:
-        notes.append("replay.html not written: drake_cath.viz.replay is not built yet")
-    if figures is not None and hasattr(figures, "plot_plan"):
-        last = outcome.result.path()[-1]
-        shape_W = last.result.p_W[: max(last.segments) + 1]
-        written.append(figures.plot_plan(outcome.plan, outcome.anatomy,
-                                         planning_run.explored_tips_mm(outcome.result),
-                                         out / "plan.png", final_shape_W_m=shape_W))
-    else:
-        notes.append("plan.png not written: drake_cath.viz.figures is not built yet")
-    return written
+def _write_views(outcome, out: Path) -> list:
+    last = outcome.result.path()[-1]
+    shape_W = last.result.p_W[: max(last.segments) + 1]
+    return [write_replay(outcome.plan, outcome.anatomy, outcome.statics, out / "replay.html"),
+            plot_plan(outcome.plan, outcome.anatomy, planning_run.explored_tips_mm(outcome.result),
+                      out / "plan.png", final_shape_W_m=shape_W)]
 
 
 def _summary(outcome, written, notes):
-    from rich.console import Console
-    from rich.table import Table
     r, plan = outcome.result, outcome.plan
     table = Table(title=f"drake-cath plan: {outcome.scenario.name}", show_header=False)
     rows = [("anatomy", outcome.anatomy.spec.name),

@@ -19,22 +19,17 @@ from typing import Callable, Iterator, Optional, Sequence
 
 import numpy as np
 
+from drake_cath.anatomy.anatomy import AvoidSphere
 from drake_cath.anatomy.exact_distance import ScreenedPenetration
 from drake_cath.core.errors import PlanningError
+from drake_cath.core.units import MM
+from drake_cath.planning.scenario import derived_steps
 from drake_cath.statics.telescoping import StaticsResult, TelescopingStatics
 
-MM = 1e-3
 MAX_PENETRATION_M = 0.05 * MM
 BANNED_REASON = "multi-stable move: the reference solver lands elsewhere (discarded)"
 # Two shapes of one configuration this close at every node are the same state (shortcut).
 SAME_SHAPE_M = 1e-6
-
-
-@dataclasses.dataclass
-class AvoidSphere:
-    name: str
-    center_W: np.ndarray  # m
-    radius_m: float
 
 
 @dataclasses.dataclass
@@ -97,7 +92,6 @@ class SearchSpace:
 
     @classmethod
     def from_scenario(cls, scenario, tools, tolerance_m: float) -> "SearchSpace":
-        from drake_cath.planning.scenario import derived_steps
         m0 = scenario.initial_segments()
         step_m, step_theta = derived_steps(scenario, tools, tolerance_m)
         return cls(m0, scenario.initial_rotations_rad(), list(m0), scenario.max_segments(tools),

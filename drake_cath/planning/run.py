@@ -1,5 +1,6 @@
-"""From a scenario to a plan: load the anatomy and tools, build the statics and the planner of
-the chosen mode, plan, and turn the result into the plan file and the explored tree.
+"""From a scenario to a plan: build the scenario's world once (planning.setup), run the planner
+of the chosen mode, verify the plan with a reference solver, and turn the result into the plan
+file and the explored tree.
 
 Used by `drake-cath plan`, the plan benchmark and anyone who plans from Python:
 
@@ -16,14 +17,15 @@ from typing import Callable, Optional
 
 import numpy as np
 
-import drake_cath
-from drake_cath.core.errors import PlanningError
-from drake_cath.core.plan_file import Plan, PlanStep
-from drake_cath.planning.planner import (MAX_PENETRATION_M, PlanningResult, SearchSpace, Task,
-                                         iter_replay, replay_steps)
-from drake_cath.planning.scenario import Scenario, build_statics
+from drake_cath.core.plan_file import Plan
+from drake_cath.core.units import MM
+from drake_cath.planning.guided import GuidedSearch, build_geodesic
+from drake_cath.planning.plan_builder import _mm, make_plan
+from drake_cath.planning.planner import PlanningResult, iter_replay, replay_steps
+from drake_cath.planning.rrt import PaperRRT
+from drake_cath.planning.scenario import Scenario
+from drake_cath.planning.setup import Setup, make_setup
 
-MM = 1e-3
 # A step reproduces when every node of the reference's shape is this close to the plan's:
 # the replay tolerance of the planner issue (the plan's tips to <= 0.1 mm).
 AGREEMENT_M = 0.1 * MM
@@ -31,123 +33,73 @@ AGREEMENT_M = 0.1 * MM
 
 @dataclasses.dataclass
 class PlanOutcome:
-    scenario: Scenario
-    anatomy: object
-    statics: object
-    task: Task
-    space: SearchSpace
+    setup: Setup
     result: PlanningResult
     plan: Plan
-    mode: str
-    seed: int
+
+    @property
+    def scenario(self) -> Scenario:
+        return self.setup.scenario
+
+    @property
+    def anatomy(self):
+        return self.setup.anatomy
+
+    @property
+    def statics(self):
+        return self.setup.statics
+
+    @property
+    def task(self):
+        return self.setup.task
+
+    @property
+    def space(self):
+        return self.setup.space
+
+    @property
+    def mode(self) -> str:
+        return self.scenario.planner.mode
+
+    @property
+    def seed(self) -> int:
+        return self.scenario.planner.seed
 
     def tree_dict(self) -> dict:
         return tree_dict(self.result, self.plan)
 
 
-def with_overrides(scenario: Scenario, mode=None, seed=None, solver=None, max_explored=None,
-                   time_budget_s=None, verify_with=None) -> Scenario:
-    s = dataclasses.replace(scenario, planner=dataclasses.replace(scenario.planner),
-                            statics=dataclasses.replace(scenario.statics))
-    if mode is not None:
-        s.planner.mode = mode
-    if seed is not None:
-        s.planner.seed = int(seed)
-    if solver is not None:
-        s.statics.solver = solver
-    if max_explored is not None:
-        s.planner.max_explored = int(max_explored)
-    if time_budget_s is not None:
-        s.planner.time_budget_s = float(time_budget_s)
-    if verify_with is not None:
-        s.planner.verify_with = None if verify_with == "none" else verify_with
-    from drake_cath.planning.scenario import validate_scenario
-    return validate_scenario(s)
-
-
-def tools_reach_m(scenario: Scenario, tools) -> float:
-    """How far along the lumen from the start any tool's tip can get: its deepest insertion
-    (a tool's centreline is a path through the lumen from the start)."""
-    return max(scenario.max_segments(tools)) * scenario.segment_length_m
-
-
-def field_reach_m(scenario: Scenario, tools) -> float:
-    """The reach the anatomy's smooth field is built to. Beyond it the field reads 'outside
-    the wall', so a tool pushed past it meets a wall that is not in the mesh: on the stEVE
-    tree (tools to 145 mm, default reach 120 mm) the catheter's tip stopped at it inside the
-    LCCA and every push folded the tools (solve failures). The default reach covers the
-    bundled tools' travel from the start (and the generated arches' tools, 112.5 mm); tools
-    that reach farther get a field to their reach plus the same margin."""
-    from drake_cath.anatomy.anatomy import REACH_MARGIN_M, default_reach_m
-    reach = tools_reach_m(scenario, tools)
-    default = default_reach_m()
-    return default if reach <= default else reach + REACH_MARGIN_M
-
-
-def load_scenario_anatomy(scenario: Scenario, X_AAp=None):
-    from drake_cath.anatomy.anatomy import load_anatomy
-    return load_anatomy(scenario.anatomy_path(), X_AAp,
-                        reach_m=field_reach_m(scenario, scenario.tool_specs()))
-
-
-def make_planner(scenario: Scenario, anatomy, statics, task: Task, space: SearchSpace,
-                 progress: Optional[Callable] = None):
-    p = scenario.planner
+def make_planner(setup: Setup, progress: Optional[Callable] = None):
+    p = setup.scenario.planner
     common = dict(max_explored=p.max_explored, time_budget_s=p.time_budget_s, seed=p.seed,
                   progress=progress)
     if p.mode == "paper":
-        from drake_cath.planning.rrt import PaperRRT
-        return PaperRRT(statics, task, space, **common)
-    from drake_cath.planning.guided import GuidedSearch, build_geodesic
-    return GuidedSearch(statics, task, space, geodesic=build_geodesic(task, anatomy, statics,
-                                                                      space), **common)
+        return PaperRRT(setup.statics, setup.task, setup.space, **common)
+    geodesic = build_geodesic(setup.task, setup.anatomy, setup.statics, setup.space)
+    return GuidedSearch(setup.statics, setup.task, setup.space, geodesic=geodesic, **common)
 
 
-def prepare(scenario: Scenario, anatomy=None):
-    """(anatomy, tools, statics, task, space) of a scenario, with the target checked."""
-    anatomy = anatomy if anatomy is not None else load_scenario_anatomy(scenario)
-    tools = scenario.tool_specs()
-    check_field_reach(scenario, anatomy, tools)
-    statics = build_statics(scenario, anatomy, tools)
-    task = Task.from_anatomy(anatomy, scenario)
-    task.check_target(tools[0].radius_m)
-    space = SearchSpace.from_scenario(scenario, tools, task.tolerance_m)
-    return anatomy, tools, statics, task, space
-
-
-def check_field_reach(scenario: Scenario, anatomy, tools):
-    """Refuses, before any solve, an anatomy whose smooth field stops short of the tools'
-    reach (one loaded without the scenario's reach): the tools would meet a wall that is not
-    in the mesh at the field's edge."""
-    field_reach = anatomy.field_region_A()[2]
-    reach = tools_reach_m(scenario, tools)
-    if field_reach < reach:
-        raise PlanningError(
-            f"the anatomy's smooth field reaches {field_reach / MM:.1f} mm from the start, but "
-            f"the tools reach {reach / MM:.1f} mm (initial insertion + travel); beyond the "
-            f"field they would meet a wall that is not in the mesh. Load the anatomy with "
-            f"planning.run.load_scenario_anatomy (or reach_m >= "
-            f"{field_reach_m(scenario, tools) / MM:.1f} mm).")
-
-
-def plan_scenario(scenario: Scenario, anatomy=None, progress: Optional[Callable] = None,
-                  on_ready: Optional[Callable] = None) -> PlanOutcome:
-    anatomy, tools, statics, task, space = prepare(scenario, anatomy)
-    planner = make_planner(scenario, anatomy, statics, task, space, progress)
+def plan(setup: Setup, progress: Optional[Callable] = None,
+         on_ready: Optional[Callable] = None) -> PlanOutcome:
+    """Plans in the set-up's world; verifies with the scenario's reference solver if any."""
+    planner = make_planner(setup, progress)
     if on_ready is not None:
         on_ready(planner)
     result = planner.plan()
     verification = None
-    if scenario.planner.verify_with is not None:
-        reference = build_statics(with_overrides(scenario, solver=scenario.planner.verify_with),
-                                  anatomy, tools)
-        result, verification = verify_plan(planner, result, reference,
-                                           scenario.planner.max_verify_rounds)
-    plan = make_plan(scenario, anatomy, tools, statics, task, space, result)
+    verify_with = setup.scenario.planner.verify_with
+    if verify_with is not None:
+        result, verification = verify_plan(planner, result, setup.statics_with(verify_with),
+                                           setup.scenario.planner.max_verify_rounds)
+    plan_file = make_plan(setup, result)
     if verification is not None:
-        plan.extra["verification"] = verification
-    return PlanOutcome(scenario, anatomy, statics, task, space, result, plan,
-                       scenario.planner.mode, scenario.planner.seed)
+        plan_file.extra["verification"] = verification
+    return PlanOutcome(setup, result, plan_file)
+
+
+def plan_scenario(scenario: Scenario, anatomy=None, progress: Optional[Callable] = None,
+                  on_ready: Optional[Callable] = None) -> PlanOutcome:
+    return plan(make_setup(scenario, anatomy), progress, on_ready)
 
 
 def verify_plan(planner, result: PlanningResult, reference, max_rounds: int):
@@ -195,70 +147,16 @@ def first_disagreement(reference, path) -> Optional[tuple[int, str]]:
     return None
 
 
-def _mm(v) -> list[float]:
-    return [round(float(x) / MM, 6) for x in v]
-
-
-def make_plan(scenario: Scenario, anatomy, tools, statics, task: Task, space: SearchSpace,
-              result: PlanningResult) -> Plan:
-    """The plan file of the tree path to the goal (or, unreached, to the best node)."""
-    l_mm = scenario.segment_length_mm
-    path = result.path()
-    steps = [PlanStep(segments=list(n.segments),
-                      insertion_mm=[round(m * l_mm, 9) for m in n.segments],
-                      rotation_deg=[round(math.degrees(t), 9) for t in n.rotations_rad],
-                      tip_mm=_mm(n.tip_W), energy_J=float(n.result.energy_J),
-                      contacts=int(len(n.result.contact_nodes))) for n in path]
-    X_WA = anatomy.X_WAp.GetAsMatrix4().copy()
-    X_WA[:3, 3] /= MM
-    end = path[-1]
-    miss = None if result.reached else best_tip_miss(task, result.best.tip_W)
-    plan = Plan(
-        segment_length_mm=l_mm,
-        tools=[{"name": t.name, "kind": t.kind, "outer_diameter_mm": t.outer_diameter_mm,
-                "travel_mm": t.travel_mm} for t in tools],
-        anatomy={"mesh": str(anatomy.spec.mesh_path()), "sha256": anatomy.sha256,
-                 "X_WA": X_WA.round(9).tolist(), "name": anatomy.spec.name,
-                 "yaml": str(scenario.anatomy_path())},
-        start={"point_mm": _mm(statics.p_WB),
-               "direction": [round(float(x), 9) for x in statics.R_WB[:, 2]],
-               "bend_reference": [round(float(x), 9) for x in statics.R_WB[:, 0]]},
-        goal={"target_mm": _mm(task.p_W_target), "tolerance_mm": task.tolerance_m / MM,
-              "avoid": [{"name": a.name, "center_mm": _mm(a.center_W),
-                         "radius_mm": a.radius_m / MM} for a in task.avoid]},
-        steps=steps,
-        result={"reached": result.reached, "tip_error_mm": round(end.distance_m / MM, 6),
-                "explored": result.explored, "planning_s": round(result.planning_s, 3),
-                "tree_nodes": len(result.nodes), "stop_reason": result.stop_reason,
-                "tree_path_steps": len(result.path(result.goal or result.best)),
-                "shortcut_solves": result.shortcut_solves,
-                "best_tip_distance_mm": round(result.best.distance_m / MM, 6)},
-        provenance={"version": drake_cath.__version__, "seed": scenario.planner.seed,
-                    "solver": statics.solver_name, "mode": scenario.planner.mode,
-                    "scenario": scenario.path},
-        extra={"max_penetration_mm": round(max(n.penetration_m for n in path) / MM, 6),
-               "penetration_limit_mm": MAX_PENETRATION_M / MM,
-               "planner": {"step_segments": space.step_segments,
-                           "step_rotation_deg": round(math.degrees(space.step_rotation_rad), 6),
-                           "max_explored": scenario.planner.max_explored,
-                           "time_budget_s": scenario.planner.time_budget_s,
-                           "actuated_tools": [tools[j].name for j in space.actuated],
-                           "segments_max": list(space.segments_max)}})
-    if miss is not None:
-        plan.extra["miss"] = miss
-    return plan
-
-
-def tree_dict(result: PlanningResult, plan: Plan) -> dict:
+def tree_dict(result: PlanningResult, plan_file: Plan) -> dict:
     """The explored tree: every node kept, and every configuration tried (with why it was
     rejected), in mm and degrees."""
     path = {n.index for n in result.path(result.goal or result.best)}
     return {
         "format": "drake_cath.tree/1",
         "units": {"length": "mm", "angle": "deg"},
-        "mode": plan.provenance.get("mode"), "seed": plan.provenance.get("seed"),
+        "mode": plan_file.provenance.get("mode"), "seed": plan_file.provenance.get("seed"),
         "reached": result.reached, "stop_reason": result.stop_reason,
-        "target_mm": plan.goal["target_mm"], "tolerance_mm": plan.goal["tolerance_mm"],
+        "target_mm": plan_file.goal["target_mm"], "tolerance_mm": plan_file.goal["tolerance_mm"],
         "nodes": [{"id": n.index, "parent": n.parent, "segments": list(n.segments),
                    "rotation_deg": [round(math.degrees(t), 6) for t in n.rotations_rad],
                    "tip_mm": _mm(n.tip_W), "distance_mm": round(n.distance_m / MM, 6),
@@ -273,34 +171,11 @@ def tree_dict(result: PlanningResult, plan: Plan) -> dict:
     }
 
 
-def write_tree(result: PlanningResult, plan: Plan, path) -> Path:
+def write_tree(result: PlanningResult, plan_file: Plan, path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(tree_dict(result, plan), indent=1))
+    path.write_text(json.dumps(tree_dict(result, plan_file), indent=1))
     return path
-
-
-def best_tip_miss(task: Task, p_tip_W: np.ndarray) -> Optional[dict]:
-    """How a tip that did not reach missed the goal ball, by the exact distance d to the
-    wall. Every point within ε of the target q is between d(q) - ε and d(q) + ε from the wall
-    (d is 1-Lipschitz). A tip near q (within d(q) + ε: the ball of radius d(q) about q is
-    lumen) whose d is outside that band is beside the target: inserting further or less does
-    not bring it in. None when the task has no exact distance (analytic lumens)."""
-    if task.exact_signed_distance is None:
-        return None
-    eps, q = task.tolerance_m, task.p_W_target
-    d_tip, d_target = (float(task.exact_signed_distance(p)[0]) for p in (p_tip_W, q))
-    low, high = max(d_target - eps, 0.0), d_target + eps
-    near = float(np.linalg.norm(p_tip_W - q)) <= d_target + eps
-    return {"tip_wall_distance_mm": round(d_tip / MM, 6),
-            "goal_wall_distance_mm": [round(low / MM, 6), round(high / MM, 6)],
-            "beside_target": bool(near and not low <= d_tip <= high)}
-
-
-def plan_controls(plan: Plan):
-    """(segments per step, rotations in rad per step) of a plan file."""
-    return ([list(s.segments) for s in plan.steps],
-            [[math.radians(t) for t in s.rotation_deg] for s in plan.steps])
 
 
 def explored_tips_mm(result: PlanningResult) -> np.ndarray:
@@ -311,9 +186,8 @@ def cross_check(outcome: PlanOutcome, solver: str) -> dict:
     """The plan's steps replayed from V(0) with another statics solver (the reference SNOPT
     or IPOPT behind the fast path): how far its tips land from the plan's, and whether
     every step solved and still ends within the tolerance."""
-    scenario = with_overrides(outcome.scenario, solver=solver)
-    statics = build_statics(scenario, outcome.anatomy, scenario.tool_specs())
-    segments, rotations = plan_controls(outcome.plan)
+    statics = outcome.setup.statics_with(solver)
+    segments, rotations = outcome.plan.controls()
     results = replay_steps(statics, segments, rotations)
     solved = [r for r in results if r.success]
     planned = np.array([s.tip_mm for s in outcome.plan.steps[: len(solved)]]) * MM

@@ -21,9 +21,11 @@ import numpy as np
 
 from drake_cath.core.config import load_typed
 from drake_cath.core.errors import ConfigError
+from drake_cath.core.kinematics import ChainState
 from drake_cath.core.tools import ToolSpec, load_tool, segment_properties
+from drake_cath.core.units import MM
+from drake_cath.statics.telescoping import TelescopingStatics
 
-MM = 1e-3
 PLANNER_MODES = ("paper", "guided")
 SOLVERS = ("snopt", "ipopt", "fast")
 REFERENCE_SOLVERS = ("snopt", "ipopt")
@@ -84,11 +86,17 @@ class Scenario:
         return (self.base_dir / self.anatomy).resolve()
 
     def tool_specs(self) -> list[ToolSpec]:
-        specs = []
-        for name in self.tools:
-            relative = self.base_dir / name
-            specs.append(load_tool(relative if relative.suffix and relative.exists() else name))
-        return specs
+        """The tools, innermost first, each YAML read once per scenario (and its copies)."""
+        key = (str(self.base_dir), tuple(self.tools))
+        cached = getattr(self, "_tool_specs", None)
+        if cached is None or cached[0] != key:
+            specs = []
+            for name in self.tools:
+                relative = self.base_dir / name
+                specs.append(load_tool(relative if relative.suffix and relative.exists()
+                                       else name))
+            cached = self._tool_specs = (key, specs)
+        return cached[1]
 
     @property
     def segment_length_m(self) -> float:
@@ -127,6 +135,28 @@ def load_scenario(path) -> Scenario:
         scenario.name = path.stem
     validate_scenario(scenario)
     return scenario
+
+
+def with_overrides(scenario: Scenario, mode=None, seed=None, solver=None, max_explored=None,
+                   time_budget_s=None, verify_with=None) -> Scenario:
+    """A checked copy of the scenario with the given settings replaced (None keeps one)."""
+    s = dataclasses.replace(scenario, planner=dataclasses.replace(scenario.planner),
+                            statics=dataclasses.replace(scenario.statics))
+    if hasattr(scenario, "_tool_specs"):
+        s._tool_specs = scenario._tool_specs
+    if mode is not None:
+        s.planner.mode = mode
+    if seed is not None:
+        s.planner.seed = int(seed)
+    if solver is not None:
+        s.statics.solver = solver
+    if max_explored is not None:
+        s.planner.max_explored = int(max_explored)
+    if time_budget_s is not None:
+        s.planner.time_budget_s = float(time_budget_s)
+    if verify_with is not None:
+        s.planner.verify_with = None if verify_with == "none" else verify_with
+    return validate_scenario(s)
 
 
 def validate_scenario(s: Scenario) -> Scenario:
@@ -189,7 +219,6 @@ def validate_scenario(s: Scenario) -> Scenario:
 
 def tip_offset_m(tool: ToolSpec, segment_length_m: float) -> float:
     """Lateral distance of the unloaded tip from the straight body's axis (0 if straight)."""
-    from drake_cath.core.kinematics import ChainState
     m = max(1, int(math.ceil(sum(t.length_mm for t in tool.tip_sections) * MM
                              / segment_length_m)) + 1)
     _, rest = segment_properties(tool, m, segment_length_m)
@@ -213,7 +242,6 @@ def derived_steps(scenario: Scenario, tools: list[ToolSpec], tolerance_m: float)
 
 def build_statics(scenario: Scenario, anatomy, tools: Optional[list[ToolSpec]] = None):
     """The telescoping statics of the scenario's tools from the anatomy's start pose."""
-    from drake_cath.statics.telescoping import TelescopingStatics
     tools = tools if tools is not None else scenario.tool_specs()
     solver = scenario.statics.solver
     try:

@@ -20,8 +20,12 @@ import tempfile
 import time
 from pathlib import Path
 
-from drake_cath.study.grid import GridSpec, grid_points
 from drake_cath.core.paths import REPO_DIR
+from drake_cath.planning.run import plan_scenario
+from drake_cath.planning.scenario import load_scenario
+from drake_cath.study import execution as study_exec
+from drake_cath.study.grid import GridSpec, grid_points
+from drake_cath.study.replay import plan_from_controls
 
 REPO = REPO_DIR
 SCENARIO = REPO / "models" / "scenarios" / "lcca_default.yaml"
@@ -32,8 +36,6 @@ STEPS = 16
 
 
 def bench_plan(folder: Path):
-    from drake_cath.planning.scenario import load_scenario
-    from drake_cath.study.replay import plan_from_controls
     scenario = load_scenario(SCENARIO)
     m0 = scenario.initial_segments()
     segments = [[m + 3 * k for m in m0] for k in range(STEPS)]
@@ -44,14 +46,11 @@ def bench_plan(folder: Path):
 
 
 def lcca_plan(folder: Path):
-    from drake_cath.planning.run import plan_scenario
-    from drake_cath.planning.scenario import load_scenario
     outcome = plan_scenario(load_scenario(SCENARIO))
     return SCENARIO, Path(outcome.plan.write(folder / "lcca_plan.json"))
 
 
 def run(args) -> dict:
-    from drake_cath.study import execution as study_exec
     workers = max(2, os.cpu_count() or 2)
     spec = GridSpec()
     spec.joint.pairs = []
@@ -71,7 +70,6 @@ def run(args) -> dict:
 
 
 def _serial_vs_pool(source, points, workers: int) -> dict:
-    from drake_cath.study import execution as study_exec
     runs = {"serial": None, "pool": None}
     if source.solver == "fast":
         runs["pool_spawn"] = "spawn"

@@ -17,14 +17,35 @@ are real failures of the setup, so they bound the tolerance range like any other
 
 import argparse
 import dataclasses
+import json
 import os
 import sys
 import time
 from pathlib import Path
 
+import numpy as np
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+
 from drake_cath.core.errors import ConfigError
-from drake_cath.study.grid import (AXES, GridSpec, check_grid_spec, grid_points, load_grid_spec,
-                                   parse_axis_range)
+from drake_cath.study import execution as study_exec
+from drake_cath.study import report as study_report
+from drake_cath.study.grid import (
+    AXES,
+    GridSpec,
+    check_grid_spec,
+    grid_points,
+    load_grid_spec,
+    parse_axis_range,
+)
+from drake_cath.study.robust import plan_robust
 
 BACKENDS = ("local", "ray")
 REPRODUCE_TOLERANCE_MM = 0.1
@@ -69,7 +90,6 @@ def grid_from_args(args) -> GridSpec:
 def execute(source, points, *, workers: int = 1, backend: str = "local", address=None,
             progress_label: str = "study", quiet: bool = False) -> list[dict]:
     """Runs every grid point and returns the rows in grid order."""
-    from drake_cath.study import execution as study_exec
     rows = {}
     with _progress(quiet) as progress:
         bar = progress.add_task(progress_label, total=len(points), info="points, 0 failed")
@@ -92,9 +112,6 @@ def execute(source, points, *, workers: int = 1, backend: str = "local", address
 def _progress(quiet: bool):
     """A progress bar redrawn on each update, not by rich's refresh thread: the local pool
     forks its workers, and a fork must not copy a lock another thread holds."""
-    from rich.console import Console
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                               TimeElapsedColumn, TimeRemainingColumn)
     return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                     TextColumn("{task.fields[info]}"), TimeElapsedColumn(),
                     TimeRemainingColumn(), console=Console(stderr=True, quiet=quiet),
@@ -105,7 +122,6 @@ def study_plan(scenario_path, plan_path, out: Path, spec: GridSpec, *, workers=1
                backend="local", address=None, solver=None, label="nominal plan",
                quiet=False, default_frame=False) -> dict:
     """Studies one plan on the grid; writes DIR/study.json, .csv and figures."""
-    from drake_cath.study import execution as study_exec, report as study_report
     source = study_exec.WorldSource(str(Path(scenario_path).resolve()),
                                     str(Path(plan_path).resolve()), spec.frame, solver)
     world = study_exec._world(source)  # loads and checks in this process: refusals come here
@@ -136,7 +152,6 @@ def study_plan(scenario_path, plan_path, out: Path, spec: GridSpec, *, workers=1
 def nominal_replay_check(plan, rows) -> dict:
     """How far the a = b = α = 0 replay departs from the plan's own tips. More than 0.1 mm
     means the plan was made with another statics (solver, settings or code version)."""
-    import numpy as np
     nominal = next((r for r in rows if r["group"] == "nominal"), None)
     if nominal is None:
         return {"checked": False}
@@ -155,7 +170,6 @@ def nominal_replay_check(plan, rows) -> dict:
 def check_default_frame(world):
     """The default frame assumes LPS axes (z superior). An anatomy whose insertion, up the
     descending aorta, is far from +z is in another frame: refuse rather than study nonsense."""
-    import numpy as np
     direction = np.asarray(world.anatomy.spec.start.direction, float)
     cosine = direction @ world.frame.e_b / np.linalg.norm(direction)
     if cosine < 0.5:
@@ -168,8 +182,6 @@ def check_default_frame(world):
 
 
 def run(args: argparse.Namespace) -> int:
-    from rich.console import Console
-    from drake_cath.study import report as study_report
     spec = grid_from_args(args)
     if args.workers < 1:
         raise ConfigError("--workers must be at least 1.")
@@ -180,7 +192,6 @@ def run(args: argparse.Namespace) -> int:
                   solver=args.solver, default_frame=args.grid is None)
     documents = {"this plan": study_plan(args.scenario, args.plan, out, spec, **common)}
     if args.robust:
-        from drake_cath.study.robust import plan_robust
         robust_dir = out / "robust"
         with _progress(False) as progress:
             bar = progress.add_task("robust planning", total=None, info="explored")
@@ -219,14 +230,12 @@ def run(args: argparse.Namespace) -> int:
                   + (f", {out / 'study_joint.png'}" if (out / 'study_joint.png').exists() else "")
                   + (f" and {out / 'robust'}/" if args.robust else ""))
     if args.json:
-        import json
         print(json.dumps({k: d["tolerance_ranges"] for k, d in documents.items()}),
               file=sys.stdout)
     return 0
 
 
 def _link_robust(out: Path, documents: dict):
-    import json
     path = out / "study.json"
     nominal = json.loads(path.read_text())
     robust = documents["robust plan"]

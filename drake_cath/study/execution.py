@@ -27,8 +27,11 @@ import os
 from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, Optional
 
+from threadpoolctl import threadpool_limits
+
 from drake_cath.core.errors import DrakeCathError
 from drake_cath.study.grid import GridPoint, PerturbationFrame
+from drake_cath.study.replay import ReplayWorld, replay_point
 
 # Test hook: the grid point "a_mm,b_mm,alpha_deg" at which a worker kills itself, to check
 # that a crash is reported for that point. Never set in normal use.
@@ -51,7 +54,6 @@ _WORLD_KEY = None
 def _world(source: WorldSource):
     global _WORLD, _WORLD_KEY
     if _WORLD_KEY != source:
-        from drake_cath.study.replay import ReplayWorld
         _WORLD = ReplayWorld.load(source.scenario_path, source.plan_path, source.frame,
                                   source.solver)
         _WORLD_KEY = source
@@ -60,7 +62,6 @@ def _world(source: WorldSource):
 
 def init_worker(source: WorldSource):
     # Small dense matrices: threaded BLAS only adds contention between workers.
-    from threadpoolctl import threadpool_limits
     threadpool_limits(1)
     _world(source)
 
@@ -73,7 +74,6 @@ def _maybe_crash(point: GridPoint):
 
 def evaluate(source: WorldSource, point: GridPoint) -> dict:
     """One grid point in this process; Python errors become that point's failure."""
-    from drake_cath.study.replay import replay_point
     _maybe_crash(point)
     try:
         return replay_point(_world(source), point)

@@ -26,8 +26,8 @@ import math
 from typing import Optional
 
 import numpy as np
-from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.common.eigen_geometry import AngleAxis
+from pydrake.math import RigidTransform, RotationMatrix
 
 from drake_cath.core.config import load_typed
 from drake_cath.core.errors import ConfigError

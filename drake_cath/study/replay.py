@@ -17,7 +17,6 @@ Outcome of one grid point:
   ended, the step after which it stopped approaching the target and the nearest landmark.
 """
 
-import copy
 import dataclasses
 import math
 import time
@@ -26,38 +25,17 @@ from typing import Optional
 
 import numpy as np
 
-import drake_cath
 from drake_cath.core.errors import DrakeCathError
-from drake_cath.core.plan_file import Plan, PlanStep, read_plan
+from drake_cath.core.plan_file import Plan, read_plan
+from drake_cath.core.units import MM
+from drake_cath.planning import plan_builder
+from drake_cath.planning.scenario import load_scenario, with_overrides
+from drake_cath.planning.setup import Setup, make_setup
 from drake_cath.study.grid import CoronalFrame, GridPoint, PerturbationFrame
 
-MM = 1e-3
 # The plan's start pose and the scenario's must agree to this (mm): else the plan was made
 # for another introducer.
 START_MATCH_MM = 1e-3
-
-
-def perturbed_anatomy(nominal, X_AAp):
-    """The nominal anatomy with its vessels moved by X_AAp (X_WAp = X_WA · X_AAp).
-
-    A shallow copy that shares the mesh, the exact-distance tree and the smooth field (all in
-    frame A, so they are unchanged by a rigid motion) and recomputes only what lives in the
-    world: the mesh in W, the target, the avoid regions and the lumen. The tools' base
-    (p_WB, R_WB) stays nominal. Loading a perturbed anatomy from its YAML would read and
-    check the mesh again (~1 s); this costs a few milliseconds.
-    """
-    from drake_cath.anatomy.anatomy import AvoidRegionW
-    view = copy.copy(nominal)
-    view.__dict__.pop("lumen", None)
-    X_ApA_nominal = nominal.X_WAp.inverse()
-    view.X_AAp = nominal.X_AAp @ X_AAp
-    view.X_WAp = nominal.X_WA @ view.X_AAp
-    view.mesh_W = nominal.mesh_A.copy()
-    view.mesh_W.apply_transform(view.X_WAp.GetAsMatrix4())
-    view.p_W_target = view.X_WAp @ nominal.target_A
-    view.avoid = [AvoidRegionW(a.name, view.X_WAp @ (X_ApA_nominal @ a.center_W), a.radius_m)
-                  for a in nominal.avoid]
-    return view
 
 
 def check_plan_matches(plan: Plan, plan_path, anatomy, statics, scenario) -> None:
@@ -86,33 +64,39 @@ def check_plan_matches(plan: Plan, plan_path, anatomy, statics, scenario) -> Non
 
 @dataclasses.dataclass
 class ReplayWorld:
-    """Everything a worker builds once: scenario, plan, nominal anatomy, tools, frame."""
-    scenario: object
+    """Everything a worker builds once: the scenario's world, the plan and the frame."""
+    setup: Setup
     plan: Plan
-    anatomy: object
-    tools: list
     frame: CoronalFrame
     segments: list
     rotations_rad: list
 
+    @property
+    def scenario(self):
+        return self.setup.scenario
+
+    @property
+    def anatomy(self):
+        return self.setup.anatomy
+
+    @property
+    def tools(self) -> list:
+        return self.setup.tools
+
     @classmethod
     def load(cls, scenario_path, plan_path, frame: Optional[PerturbationFrame] = None,
              solver: Optional[str] = None) -> "ReplayWorld":
-        from drake_cath.planning.run import (load_scenario_anatomy, plan_controls,
-                                             with_overrides)
-        from drake_cath.planning.scenario import build_statics, load_scenario
         scenario = load_scenario(scenario_path)
         if solver is not None:
             scenario = with_overrides(scenario, solver=solver)
         plan = read_plan(plan_path)
-        anatomy = load_scenario_anatomy(scenario)
-        tools = scenario.tool_specs()
-        statics = build_statics(scenario, anatomy, tools)
-        check_plan_matches(plan, plan_path, anatomy, statics, scenario)
-        anatomy.lumen  # build (or load) the smooth field once per worker
-        coronal = CoronalFrame.from_spec(frame or PerturbationFrame(), anatomy.landmarks_A())
-        segments, rotations = plan_controls(plan)
-        return cls(scenario, plan, anatomy, tools, coronal, segments, rotations)
+        setup = make_setup(scenario)
+        check_plan_matches(plan, plan_path, setup.anatomy, setup.statics, scenario)
+        setup.anatomy.lumen  # build (or load) the smooth field once per worker
+        coronal = CoronalFrame.from_spec(frame or PerturbationFrame(),
+                                         setup.anatomy.landmarks_A())
+        segments, rotations = plan.controls()
+        return cls(setup, plan, coronal, segments, rotations)
 
     def landmarks_W(self, anatomy) -> dict:
         return {name: anatomy.X_WAp @ p for name, p in self.anatomy.landmarks_A().items()
@@ -121,13 +105,9 @@ class ReplayWorld:
 
 def replay_point(world: ReplayWorld, point: GridPoint) -> dict:
     """Replays the plan open-loop at one grid point; returns the study row (mm, deg)."""
-    from drake_cath.planning.planner import Task
-    from drake_cath.planning.scenario import build_statics
     start_time = time.perf_counter()
-    X_AAp = world.frame.X_AAp(point.a_mm, point.b_mm, point.alpha_deg)
-    anatomy = perturbed_anatomy(world.anatomy, X_AAp)
-    statics = build_statics(world.scenario, anatomy, world.tools)
-    task = Task.from_anatomy(anatomy, world.scenario)
+    moved = world.setup.moved(world.frame.X_AAp(point.a_mm, point.b_mm, point.alpha_deg))
+    anatomy, statics, task = moved.anatomy, moved.statics, moved.task
     row = {**point.as_dict(), "group": point.group, "success": False, "failure": "",
            "tip_error_mm": None, "steps_run": 0, "steps": len(world.segments),
            "tip_mm": None, "tips_mm": [], "max_penetration_mm": None, "solver": "",
@@ -185,44 +165,10 @@ def _stall_text(world, anatomy, tips, distances, tolerance_m) -> str:
 def plan_from_controls(scenario, segments, rotations_deg, out_path=None, anatomy=None) -> Plan:
     """A plan file for a hand-made control sequence (V(0) cold, then warm steps), with the
     tips the statics gives: for studying a sequence the planner did not produce."""
-    from drake_cath.planning.planner import Task, replay_steps
-    from drake_cath.planning.run import load_scenario_anatomy
-    from drake_cath.planning.scenario import build_statics
-    anatomy = anatomy if anatomy is not None else load_scenario_anatomy(scenario)
-    tools = scenario.tool_specs()
-    statics = build_statics(scenario, anatomy, tools)
-    task = Task.from_anatomy(anatomy, scenario)
-    rotations = [[math.radians(t) for t in r] for r in rotations_deg]
-    results = replay_steps(statics, segments, rotations)
-    if len(results) < len(segments) or not results[-1].success:
-        raise DrakeCathError(f"the control sequence fails at step {len(results) - 1}: "
-                             f"{results[-1].status}; shorten or change it.")
-    l_mm = scenario.segment_length_mm
-    steps = [PlanStep(list(m), [m_j * l_mm for m_j in m], list(t),
-                      (r.p_tip_W / MM).round(6).tolist(), float(r.energy_J),
-                      int(len(r.contact_nodes)))
-             for m, t, r in zip(segments, rotations_deg, results)]
-    error = float(np.linalg.norm(results[-1].p_tip_W - task.p_W_target))
-    X_WA = anatomy.X_WAp.GetAsMatrix4().copy()
-    X_WA[:3, 3] /= MM
-    plan = Plan(
-        segment_length_mm=l_mm,
-        tools=[{"name": t.name, "kind": t.kind} for t in tools],
-        anatomy={"mesh": str(anatomy.spec.mesh_path()), "sha256": anatomy.sha256,
-                 "X_WA": X_WA.round(9).tolist(), "name": anatomy.spec.name},
-        start={"point_mm": (statics.p_WB / MM).round(6).tolist(),
-               "direction": statics.R_WB[:, 2].round(9).tolist(),
-               "bend_reference": statics.R_WB[:, 0].round(9).tolist()},
-        goal={"target_mm": (task.p_W_target / MM).round(6).tolist(),
-              "tolerance_mm": task.tolerance_m / MM,
-              "avoid": [{"name": a.name, "center_mm": (a.center_W / MM).round(6).tolist(),
-                         "radius_mm": a.radius_m / MM} for a in task.avoid]},
-        steps=steps,
-        result={"reached": error < task.tolerance_m, "tip_error_mm": round(error / MM, 6),
-                "explored": len(steps), "planning_s": 0.0},
-        provenance={"version": drake_cath.__version__, "seed": None,
-                    "solver": statics.solver_name, "mode": "hand-made control sequence",
-                    "scenario": scenario.path})
+    setup = make_setup(scenario, anatomy)
+    plan = plan_builder.plan_from_controls(
+        setup.anatomy, setup.statics, setup.task, segments,
+        [[math.radians(t) for t in r] for r in rotations_deg], scenario_path=scenario.path)
     if out_path is not None:
         plan.write(out_path)
     return plan

@@ -10,7 +10,14 @@ import csv
 import json
 from pathlib import Path
 
-from drake_cath.study.grid import AXES, AXIS_LABELS, PAPER_RANGES
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from rich.table import Table  # noqa: E402
+
+from drake_cath.study.grid import AXES, AXIS_LABELS, PAPER_RANGES  # noqa: E402
 
 CSV_COLUMNS = ("a_mm", "b_mm", "alpha_deg", "group", "success", "failure", "tip_error_mm",
                "steps_run", "steps", "max_penetration_mm", "seconds")
@@ -106,9 +113,6 @@ def write_results(out: Path, header: dict, rows: list[dict]) -> dict:
 
 def plot_axes(rows, out_path: Path, title: str, tolerance_mm: float):
     """Success against each parameter: the final tip error per one-axis point."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     swept = [a for a in AXES if len(axis_rows(rows, a)) > 1]
     fig, axes = plt.subplots(1, max(1, len(swept)), figsize=(4.2 * max(1, len(swept)), 3.6),
                              squeeze=False)
@@ -157,10 +161,6 @@ def _error(row) -> float:
 
 def plot_heatmaps(rows, out_path: Path, title: str):
     """One heat map per joint pair: success (green) / failure (red), tip error written in."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
     pairs = sorted({r["group"] for r in rows if "+" in r["group"]})
     if not pairs:
         return None
@@ -195,7 +195,6 @@ def plot_heatmaps(rows, out_path: Path, title: str):
 
 def summary_table(columns: dict[str, dict], title: str):
     """The paper's form, e.g. 'a ∈ [-5, +10] mm', for each study beside the paper's."""
-    from rich.table import Table
     table = Table(title=title)
     table.add_column("parameter")
     table.add_column("paper (phantom)")

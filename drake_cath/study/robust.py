@@ -33,9 +33,17 @@ from typing import Optional
 
 import numpy as np
 
+from drake_cath.core.errors import PlanningError
+from drake_cath.core.plan_file import read_plan
+from drake_cath.core.units import MM
+from drake_cath.planning.guided import GuidedSearch, build_geodesic
+from drake_cath.planning.plan_builder import make_plan
 from drake_cath.planning.planner import MAX_PENETRATION_M, Node, Task
-
-MM = 1e-3
+from drake_cath.planning.rrt import PaperRRT
+from drake_cath.planning.scenario import build_statics, load_scenario, with_overrides
+from drake_cath.planning.setup import make_setup
+from drake_cath.study.grid import AXES, CoronalFrame
+from drake_cath.study.report import axis_rows, tolerance_range
 
 
 @dataclasses.dataclass
@@ -206,8 +214,6 @@ def adaptive_samples(rows, tolerance_mm: float, axes=("a_mm", "b_mm", "alpha_deg
     The axial shift b moves the target along the insertion while an open-loop tip stays
     where the insertion put it in the world, so the b samples (the range with them) may span
     at most 2ε: samples further apart cannot all be met within ε. The nearer miss wins."""
-    from drake_cath.study.grid import AXES
-    from drake_cath.study.report import axis_rows, tolerance_range
 
     def near_miss(row) -> bool:
         e = row["tip_error_mm"]
@@ -251,18 +257,11 @@ class RobustOutcome:
 def plan_robust(scenario_path, spec, out_path, *, solver=None, nominal_plan=None,
                 nominal_rows=None, progress=None) -> RobustOutcome:
     """Plans the scenario robustly to the grid spec's samples and writes the plan file."""
-    from drake_cath.core.errors import PlanningError
-    from drake_cath.planning import run as planning_run
-    from drake_cath.planning.guided import GuidedSearch, build_geodesic
-    from drake_cath.planning.rrt import PaperRRT
-    from drake_cath.planning.scenario import build_statics, load_scenario
-    from drake_cath.study.grid import CoronalFrame
-    from drake_cath.study.replay import perturbed_anatomy
-
-    scenario = planning_run.with_overrides(
-        load_scenario(scenario_path), solver=solver,
-        max_explored=spec.robust.max_explored)
-    anatomy, tools, statics, task, space = planning_run.prepare(scenario)
+    scenario = with_overrides(load_scenario(scenario_path), solver=solver,
+                              max_explored=spec.robust.max_explored)
+    setup = make_setup(scenario)
+    anatomy, tools, statics, task, space = (setup.anatomy, setup.tools, setup.statics,
+                                            setup.task, setup.space)
     frame = CoronalFrame.from_spec(spec.frame, anatomy.landmarks_A())
     chosen = [list(map(float, s)) for s in spec.robust.samples]
     source = "grid spec robust.samples"
@@ -280,7 +279,7 @@ def plan_robust(scenario_path, spec, out_path, *, solver=None, nominal_plan=None
     clearance = max(t.radius_m for t in tools)
     for a, b, alpha in chosen:
         label = f"(a={a:g} mm, b={b:g} mm, α={alpha:g}°)"
-        moved = perturbed_anatomy(anatomy, frame.X_AAp(a, b, alpha))
+        moved = anatomy.moved(frame.X_AAp(a, b, alpha))
         if float(moved.exact_signed_distance(statics.p_WB[None])[0]) < clearance:
             dropped.append(label + ": start outside lumen")
             continue
@@ -295,8 +294,7 @@ def plan_robust(scenario_path, spec, out_path, *, solver=None, nominal_plan=None
 
     seed_path = None
     if nominal_plan is not None:
-        from drake_cath.core.plan_file import read_plan
-        seed_path = planning_run.plan_controls(read_plan(nominal_plan))
+        seed_path = read_plan(nominal_plan).controls()
 
     def search(subset):
         if p.mode == "paper":
@@ -332,7 +330,7 @@ def plan_robust(scenario_path, spec, out_path, *, solver=None, nominal_plan=None
         if not pending:
             break
     planner, result, samples = best
-    plan = planning_run.make_plan(scenario, anatomy, tools, statics, task, space, result)
+    plan = make_plan(setup, result)
     end = result.path()[-1]
     nominal_error = getattr(end, "nominal_distance_m", end.distance_m)
     summary = {"mode": f"robust {p.mode}", "samples": [s.label for s in samples],

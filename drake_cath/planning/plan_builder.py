@@ -1,0 +1,136 @@
+"""The one place a plan file is made: from a planner's tree path (`make_plan`) or from a
+given control sequence solved step by step (`plan_from_controls`). Both write the same
+header (tools, anatomy, start, goal), steps and provenance, in the file's units (mm, deg)."""
+
+import math
+from typing import Optional, Sequence
+
+import numpy as np
+
+import drake_cath
+from drake_cath.core.errors import PlanningError
+from drake_cath.core.plan_file import Plan, PlanStep
+from drake_cath.core.units import MM
+from drake_cath.planning.planner import (
+    MAX_PENETRATION_M,
+    PlanningResult,
+    SearchSpace,
+    Task,
+    replay_steps,
+)
+
+
+def _mm(v) -> list[float]:
+    return [round(float(x) / MM, 6) for x in v]
+
+
+def plan_header(anatomy, statics, task: Task, anatomy_yaml: Optional[str] = None) -> dict:
+    """The fields that describe the set-up: segment length, tools, anatomy, start and goal."""
+    X_WA = anatomy.X_WAp.GetAsMatrix4().copy()
+    X_WA[:3, 3] /= MM
+    header_anatomy = {"mesh": str(anatomy.spec.mesh_path()), "sha256": anatomy.sha256,
+                      "X_WA": X_WA.round(9).tolist(), "name": anatomy.spec.name}
+    if anatomy_yaml is not None:
+        header_anatomy["yaml"] = anatomy_yaml
+    return dict(
+        segment_length_mm=statics.l / MM,
+        tools=[{"name": t.name, "kind": t.kind, "outer_diameter_mm": t.outer_diameter_mm,
+                "travel_mm": t.travel_mm} for t in statics.tools],
+        anatomy=header_anatomy,
+        start={"point_mm": _mm(statics.p_WB),
+               "direction": [round(float(x), 9) for x in statics.R_WB[:, 2]],
+               "bend_reference": [round(float(x), 9) for x in statics.R_WB[:, 0]]},
+        goal={"target_mm": _mm(task.p_W_target), "tolerance_mm": task.tolerance_m / MM,
+              "avoid": [{"name": a.name, "center_mm": _mm(a.center_W),
+                         "radius_mm": a.radius_m / MM} for a in task.avoid]})
+
+
+def plan_step(segments, rotations_rad, result, segment_length_mm: float) -> PlanStep:
+    return PlanStep(segments=[int(m) for m in segments],
+                    insertion_mm=[round(m * segment_length_mm, 9) for m in segments],
+                    rotation_deg=[round(math.degrees(t), 9) for t in rotations_rad],
+                    tip_mm=_mm(result.p_tip_W), energy_J=float(result.energy_J),
+                    contacts=int(len(result.contact_nodes)))
+
+
+def provenance(statics, mode: str, seed=None, scenario_path: Optional[str] = None) -> dict:
+    return {"version": drake_cath.__version__, "seed": seed, "solver": statics.solver_name,
+            "mode": mode, "scenario": scenario_path}
+
+
+def make_plan(setup, result: PlanningResult) -> Plan:
+    """The plan file of the tree path to the goal (or, unreached, to the best node)."""
+    scenario, statics, task, space = setup.scenario, setup.statics, setup.task, setup.space
+    path = result.path()
+    l_mm = scenario.segment_length_mm
+    end = path[-1]
+    plan = Plan(
+        **plan_header(setup.anatomy, statics, task, str(scenario.anatomy_path())),
+        steps=[plan_step(n.segments, n.rotations_rad, n.result, l_mm) for n in path],
+        result={"reached": result.reached, "tip_error_mm": round(end.distance_m / MM, 6),
+                "explored": result.explored, "planning_s": round(result.planning_s, 3),
+                "tree_nodes": len(result.nodes), "stop_reason": result.stop_reason,
+                "tree_path_steps": len(result.path(result.goal or result.best)),
+                "shortcut_solves": result.shortcut_solves,
+                "best_tip_distance_mm": round(result.best.distance_m / MM, 6)},
+        provenance=provenance(statics, scenario.planner.mode, scenario.planner.seed,
+                              scenario.path),
+        extra={"max_penetration_mm": round(max(n.penetration_m for n in path) / MM, 6),
+               "penetration_limit_mm": MAX_PENETRATION_M / MM,
+               "planner": planner_record(scenario, setup.tools, space)})
+    if not result.reached:
+        miss = best_tip_miss(task, result.best.tip_W)
+        if miss is not None:
+            plan.extra["miss"] = miss
+    return plan
+
+
+def planner_record(scenario, tools, space: SearchSpace) -> dict:
+    return {"step_segments": space.step_segments,
+            "step_rotation_deg": round(math.degrees(space.step_rotation_rad), 6),
+            "max_explored": scenario.planner.max_explored,
+            "time_budget_s": scenario.planner.time_budget_s,
+            "actuated_tools": [tools[j].name for j in space.actuated],
+            "segments_max": list(space.segments_max)}
+
+
+def plan_from_controls(anatomy, statics, task: Task, segments: Sequence[Sequence[int]],
+                       rotations_rad: Sequence[Sequence[float]], *,
+                       mode: str = "hand-made control sequence",
+                       scenario_path: Optional[str] = None) -> Plan:
+    """A plan of a given control sequence (V(0) cold, then each step moved to from the
+    previous shape, as the diagram and the robot replay it), with the tips the statics
+    gives: for replaying a chosen manoeuvre or studying a sequence the planner did not make.
+    Raises PlanningError at the first step with no equilibrium."""
+    results = replay_steps(statics, segments, rotations_rad)
+    if len(results) < len(segments) or not results[-1].success:
+        k = len(results) - 1
+        raise PlanningError(f"step {k} of the control sequence (segments {list(segments[k])}, "
+                            f"rotations {[round(math.degrees(t), 6) for t in rotations_rad[k]]}"
+                            f" deg) has no equilibrium from step {k - 1}: {results[-1].status};"
+                            f" choose a smaller move.")
+    l_mm = statics.l / MM
+    error = float(np.linalg.norm(results[-1].p_tip_W - task.p_W_target))
+    return Plan(**plan_header(anatomy, statics, task),
+                steps=[plan_step(m, t, r, l_mm)
+                       for m, t, r in zip(segments, rotations_rad, results)],
+                result={"reached": error < task.tolerance_m, "tip_error_mm": round(error / MM, 6),
+                        "explored": len(segments), "planning_s": 0.0},
+                provenance=provenance(statics, mode, scenario_path=scenario_path))
+
+
+def best_tip_miss(task: Task, p_tip_W: np.ndarray) -> Optional[dict]:
+    """How a tip that did not reach missed the goal ball, by the exact distance d to the
+    wall. Every point within ε of the target q is between d(q) - ε and d(q) + ε from the wall
+    (d is 1-Lipschitz). A tip near q (within d(q) + ε: the ball of radius d(q) about q is
+    lumen) whose d is outside that band is beside the target: inserting further or less does
+    not bring it in. None when the task has no exact distance (analytic lumens)."""
+    if task.exact_signed_distance is None:
+        return None
+    eps, q = task.tolerance_m, task.p_W_target
+    d_tip, d_target = (float(task.exact_signed_distance(p)[0]) for p in (p_tip_W, q))
+    low, high = max(d_target - eps, 0.0), d_target + eps
+    near = float(np.linalg.norm(p_tip_W - q)) <= d_target + eps
+    return {"tip_wall_distance_mm": round(d_tip / MM, 6),
+            "goal_wall_distance_mm": [round(low / MM, 6), round(high / MM, 6)],
+            "beside_target": bool(near and not low <= d_tip <= high)}
