@@ -1,25 +1,49 @@
-"""The statics against the exact elastica and exact arcs (`drake-cath validate`)."""
+"""The statics against the exact elastica and exact arcs (`drake-cath validate`), and the
+elastica itself."""
 
 import json
+import os
+import shutil
 import subprocess
 import sys
 
 import pytest
 
-from drake_cath.statics.validation import default_reference_path, run_validation
+from drake_cath.core.errors import DrakeCathError
+from drake_cath.core.paths import REPO_DIR
+from drake_cath.statics.elastica import cantilever_references, reference_table
+from drake_cath.statics.validation import ELASTICA_REFERENCE, load_reference
 
-pytestmark = pytest.mark.skipif(not default_reference_path().is_file(),
-                                reason="../shared/reference is absent")
+SHARED_REFERENCE = REPO_DIR.parent / "shared" / "reference" / "elastica_cantilever_results.json"
+ELASTICA_KEYS = ("tip_deflection_over_L", "tip_x_over_L", "tip_angle_deg",
+                 "root_curvature_times_L")
 
 
 @pytest.fixture(scope="module")
-def report():
-    return run_validation()
+def report(tmp_path_factory):
+    """`drake-cath validate --json` run outside the repository from a copy of the package that
+    has no ../shared beside it."""
+    root = tmp_path_factory.mktemp("validate")
+    checkout = root / "checkout"
+    shutil.copytree(REPO_DIR / "drake_cath", checkout / "drake_cath",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    assert not (checkout.parent / "shared").exists()
+    out = subprocess.run([sys.executable, "-m", "drake_cath.cli", "validate", "--json"],
+                         cwd=root, env=dict(os.environ, PYTHONPATH=str(checkout)),
+                         capture_output=True, text=True, check=True).stdout
+    return json.loads(out)
+
+
+def test_cli_json_shape(report):
+    assert set(report) == {"cases", "convergence_order"}
+    for case in report["cases"]:
+        assert set(case) == {"name", "N", "tip_error_over_L", "reference"}
 
 
 def test_cantilevers_within_three_thousandths_at_ten_segments(report):
     cantilevers = [c for c in report["cases"] if c["reference"] != "exact arc"]
     assert len(cantilevers) == 8 * 3
+    assert {c["reference"] for c in cantilevers} == {ELASTICA_REFERENCE}
     for case in cantilevers:
         if case["N"] == 10:
             assert case["tip_error_over_L"] <= 3e-3, case
@@ -36,9 +60,38 @@ def test_exact_cases_to_1e9(report):
         assert case["tip_error_over_L"] <= 1e-9, case
 
 
-def test_cli_json_shape():
-    out = subprocess.run([sys.executable, "-m", "drake_cath.cli", "validate", "--json"],
-                         capture_output=True, text=True, check=True).stdout
-    data = json.loads(out)
-    assert set(data) == {"cases", "convergence_order"}
-    assert set(data["cases"][0]) == {"name", "N", "tip_error_over_L", "reference"}
+def test_elastica_matches_the_shared_reference():
+    if not SHARED_REFERENCE.is_file():
+        pytest.skip(f"{SHARED_REFERENCE} is absent")
+    shared = {(r["case"], float(r["load"])): r for r in json.loads(SHARED_REFERENCE.read_text())}
+    ours = {(r["case"], r["load"]): r for r in reference_table()}
+    assert set(ours) == set(shared)
+    for key, row in ours.items():
+        for name in ELASTICA_KEYS:
+            assert row[name] == pytest.approx(shared[key][name], rel=1e-8), (key, name)
+
+
+def test_elastica_small_loads_follow_linear_theory():
+    """Euler-Bernoulli: δ/L = α/3 (end load), β/8 (uniform load), to O(load²) relative."""
+    load = 1e-3
+    (end,) = cantilever_references("end", [load])
+    (udl,) = cantilever_references("udl", [load])
+    assert end.tip_deflection_over_L == pytest.approx(load / 3, rel=1e-5)
+    assert udl.tip_deflection_over_L == pytest.approx(load / 8, rel=1e-5)
+
+
+def test_elastica_end_load_root_moment_balances_the_load():
+    """The root moment EI κ(0) equals the end load times its lever arm, P·x_tip."""
+    for result in cantilever_references("end"):
+        assert result.root_curvature_times_L == pytest.approx(
+            result.load * result.tip_x_over_L, rel=1e-9)
+
+
+def test_reference_option_reads_another_table(tmp_path):
+    path = tmp_path / "table.json"
+    path.write_text(json.dumps([{"case": "end", "load": 2, "tip_deflection_over_L": 0.5}]))
+    reference, label = load_reference(path)
+    assert label == "table.json"
+    assert reference[("end", 2.0)]["tip_deflection_over_L"] == 0.5
+    with pytest.raises(DrakeCathError, match="not found"):
+        load_reference(tmp_path / "missing.json")

@@ -1,8 +1,8 @@
 """`drake-cath validate`: the statics against exact results.
 
 - Horizontal cantilevers under self-weight (β = qL³/EI) and an end load (α = PL²/EI) at
-  N = 10, 20, 40 segments, against the inextensible-elastica reference
-  (../shared/reference/elastica_cantilever_results.json: scipy solve_bvp at 1e-10).
+  N = 10, 20, 40 segments, against the inextensible elastica (drake_cath.statics.elastica:
+  scipy solve_bvp at 1e-10, computed here at run time; `--reference PATH` reads another table).
 - An unloaded pre-bent tool: an exact circular arc.
 - Two aligned planar pre-curved tools overlapping: an arc of κ = Σ EI_j κ_j / Σ EI_j, and
   telescoped (inner tool extended): two tangent arcs.
@@ -16,25 +16,31 @@ from pathlib import Path
 import numpy as np
 
 from drake_cath.core.errors import DrakeCathError
+from drake_cath.core.lumen import TorusLumen
+from drake_cath.core.tools import Material, TipSection, ToolSpec, load_tool
+from drake_cath.core.units import MM
+from drake_cath.statics.elastica import cantilever_references
 from drake_cath.statics.telescoping import TelescopingStatics
-from drake_cath.core.tools import Material, TipSection, ToolSpec
 
 GRAVITY = 9.81
 CANTILEVER_LOADS = {"udl": (1, 5, 10, 20), "end": (1, 2, 5, 10)}
 SEGMENT_COUNTS = (10, 20, 40)
-REFERENCE_NAME = "elastica_cantilever_results.json"
+ELASTICA_REFERENCE = "elastica (solve_bvp 1e-10)"
 
 
-def default_reference_path() -> Path:
-    return Path(__file__).resolve().parents[2] / "shared" / "reference" / REFERENCE_NAME
-
-
-def load_reference(path=None) -> dict:
-    path = Path(path) if path else default_reference_path()
-    if not path.is_file():
-        raise DrakeCathError(f"reference results not found at {path}; pass --reference PATH "
-                             f"to {REFERENCE_NAME}")
-    return {(r["case"], float(r["load"])): r for r in json.loads(path.read_text())}
+def load_reference(path=None) -> tuple[dict, str]:
+    """({(case, load): row}, label): the elastica computed here, or the JSON list of rows
+    (each with case, load and tip_deflection_over_L) at `path`."""
+    if path is None:
+        rows = [r.as_row() for case, loads in CANTILEVER_LOADS.items()
+                for r in cantilever_references(case, loads)]
+        label = ELASTICA_REFERENCE
+    else:
+        path = Path(path)
+        if not path.is_file():
+            raise DrakeCathError(f"reference results not found at {path}")
+        rows, label = json.loads(path.read_text()), path.name
+    return {(r["case"], float(r["load"])): r for r in rows}, label
 
 
 def synthetic_tool(EI: float, mass_per_length: float = 0.0, bend_deg: float = 0.0,
@@ -42,13 +48,13 @@ def synthetic_tool(EI: float, mass_per_length: float = 0.0, bend_deg: float = 0.
     """A uniform tool of bending stiffness EI (N·m²) and mass per length (kg/m), optionally
     pre-curved by bend_deg over its whole length."""
     diameter_mm = 1.0
-    area = math.pi * (diameter_mm * 1e-3) ** 2 / 4
+    area = math.pi * (diameter_mm * MM) ** 2 / 4
     return ToolSpec(
-        name=name, outer_diameter_mm=diameter_mm, length_mm=length * 1e3, travel_mm=length * 1e3,
+        name=name, outer_diameter_mm=diameter_mm, length_mm=length / MM, travel_mm=length / MM,
         material=Material(youngs_modulus_GPa=1.0, poisson_ratio=0.3,
                           density_g_cm3=mass_per_length / area / 1e3),
         bending_stiffness_Nmm2=EI * 1e6,
-        tip_sections=[TipSection(length_mm=length * 1e3, bend_angle_deg=bend_deg)])
+        tip_sections=[TipSection(length_mm=length / MM, bend_angle_deg=bend_deg)])
 
 
 # Horizontal base along world +x, bend reference (and gravity) along -z.
@@ -134,10 +140,12 @@ def _exact_row(name, N, tip, exact, L) -> dict:
 
 
 def run_validation(reference_path=None, solver: str = "snopt") -> dict:
-    reference = load_reference(reference_path)
+    reference, label = load_reference(reference_path)
     cases, orders = [], []
     for case, loads in CANTILEVER_LOADS.items():
         for load in loads:
+            if (case, float(load)) not in reference:
+                raise DrakeCathError(f"the reference has no {case} case at load {load:g}")
             ref = reference[(case, float(load))]["tip_deflection_over_L"]
             errors = []
             for N in SEGMENT_COUNTS:
@@ -146,7 +154,7 @@ def run_validation(reference_path=None, solver: str = "snopt") -> dict:
                 symbol = "beta" if case == "udl" else "alpha"
                 cases.append({"name": f"{'self_weight' if case == 'udl' else 'end_load'}_"
                                       f"{symbol}{load:g}", "N": N,
-                              "tip_error_over_L": error, "reference": REFERENCE_NAME})
+                              "tip_error_over_L": error, "reference": label})
             slope = np.polyfit(np.log(SEGMENT_COUNTS), np.log(errors), 1)[0]
             orders.append(-slope)
     cases.extend(exact_cases(solver))
@@ -156,7 +164,9 @@ def run_validation(reference_path=None, solver: str = "snopt") -> dict:
 def register(subparsers):
     p = subparsers.add_parser("validate", help="check the statics against exact results")
     p.add_argument("--json", action="store_true")
-    p.add_argument("--reference", help=f"path to {REFERENCE_NAME}")
+    p.add_argument("--reference", metavar="PATH",
+                   help="a JSON list of {case, load, tip_deflection_over_L} rows to compare "
+                        "against instead of the elastica computed here")
     p.add_argument("--solver", choices=["snopt", "ipopt"], default="snopt")
     p.set_defaults(func=run)
 
@@ -168,7 +178,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print(f"{'case':28s} {'N':>4s} {'tip error / L':>14s}  reference")
     for row in report["cases"]:
-        print(f"{row['name']:28s} {row['N']:4d} {row['tip_error_over_L']:14.3e}  {row['reference']}")
+        print(f"{row['name']:28s} {row['N']:4d} {row['tip_error_over_L']:14.3e}  "
+              f"{row['reference']}")
     print(f"observed convergence order (worst case): {report['convergence_order']:.3f}")
     return 0
 
@@ -178,20 +189,20 @@ def run(args: argparse.Namespace) -> int:
 # centreline with its pre-bend toward the inside of the curve.
 TORUS_BEND_RADIUS_M = 0.040
 TORUS_LUMEN_RADIUS_M = 0.012
+TORUS_SEGMENT_LENGTH_M = 1.25 * MM
 
 
 def torus_tube_case(solver: str = "snopt", tool_name: str = "radifocus_glidewire_035"):
     """(statics, rotation_rad) for the torus contact case; the base sits on the centreline
     at +x, inserting along +y, bend reference +x (outward), so rotation π bends inward."""
-    from drake_cath.core.lumen import TorusLumen
-    from drake_cath.core.tools import load_tool
     lumen = TorusLumen(TORUS_BEND_RADIUS_M, TORUS_LUMEN_RADIUS_M)
     R_WB = np.column_stack([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
-    statics = TelescopingStatics([load_tool(tool_name)], 1.25e-3, [TORUS_BEND_RADIUS_M, 0, 0],
-                                 R_WB, lumen, solver=solver)
+    statics = TelescopingStatics([load_tool(tool_name)], TORUS_SEGMENT_LENGTH_M,
+                                 [TORUS_BEND_RADIUS_M, 0, 0], R_WB, lumen, solver=solver)
     return statics, math.pi
 
 
-def torus_centreline_guess(num_segments: int, segment_length_m: float = 1.25e-3) -> np.ndarray:
+def torus_centreline_guess(num_segments: int,
+                           segment_length_m: float = TORUS_SEGMENT_LENGTH_M) -> np.ndarray:
     """γ that follows the torus centreline from the base: a start for long insertions."""
     return np.tile([0.0, -segment_length_m / TORUS_BEND_RADIUS_M, 0.0], (num_segments, 1))
