@@ -1,5 +1,5 @@
 """The StepperDriver LeafSystem in a Drake diagram, driven like the PlanSource drives it, on the
-simulated controller (hardware=False)."""
+simulated controller (a GrblSession opened without a port)."""
 
 import math
 
@@ -10,8 +10,11 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
+from drake_cath.actuation.grbl_client import GrblClient
 from drake_cath.actuation.grbl_codes import PlanRefused
 from drake_cath.actuation.mechanism import load_mechanism
+from drake_cath.actuation.run_log import RunLog, read_log
+from drake_cath.actuation.session import GrblSession, open_session
 from drake_cath.actuation.stepper_driver import StepperDriver, plan_configurations_m_rad
 from drake_cath.actuation.synthetic_plan import synthetic_guidewire_plan
 from drake_cath.core.errors import ActuationError
@@ -20,6 +23,14 @@ from drake_cath.core.errors import ActuationError
 @pytest.fixture(scope="module")
 def mechanism():
     return load_mechanism("hardware/paper_actuator.yaml")
+
+
+def simulated_session(mechanism, log_path) -> GrblSession:
+    return open_session(mechanism, log_path, simulator_time_scale=0.02, source="test")
+
+
+def sent_lines(log_path) -> list[str]:
+    return [r["text"] for r in read_log(log_path) if r["kind"] in ("tx", "rt")]
 
 
 def zero_order_hold(values: np.ndarray, dt: float) -> TrajectorySource:
@@ -36,13 +47,13 @@ def test_driver_executes_every_plan_step(mechanism, tmp_path):
     builder = DiagramBuilder()
     configuration = builder.AddSystem(zero_order_hold(q, 1.0))
     step = builder.AddSystem(zero_order_hold(np.arange(len(q), dtype=float)[:, None], 1.0))
-    driver = builder.AddSystem(StepperDriver(plan, mechanism, simulator_time_scale=0.02,
-                                             period_s=0.5, log_path=tmp_path / "run.jsonl"))
-    builder.Connect(configuration.get_output_port(), driver.GetInputPort("configuration_m_rad"))
-    builder.Connect(step.get_output_port(), driver.GetInputPort("plan_step"))
-    diagram = builder.Build()
-    simulator = Simulator(diagram)
-    try:
+    with simulated_session(mechanism, tmp_path / "run.jsonl") as session:
+        driver = builder.AddSystem(StepperDriver(plan, mechanism, session, period_s=0.5))
+        builder.Connect(configuration.get_output_port(),
+                        driver.GetInputPort("configuration_m_rad"))
+        builder.Connect(step.get_output_port(), driver.GetInputPort("plan_step"))
+        diagram = builder.Build()
+        simulator = Simulator(diagram)
         simulator.AdvanceTo(len(q) - 0.25)
         context = driver.GetMyContextFromRoot(simulator.get_context())
         assert driver.GetOutputPort("step_done").Eval(context)[0] == len(q) - 1
@@ -51,12 +62,10 @@ def test_driver_executes_every_plan_step(mechanism, tmp_path):
         assert measured[0] == pytest.approx(q[-1, 0], abs=1e-12)
         assert abs(measured[1] - q[-1, 1]) <= math.radians(0.375)
         last = driver._program.moves[-1]
-        assert driver.simulator.machine_steps()[:2] == (last.x_steps, last.y_steps)
-    finally:
-        driver.close()
+        assert session.simulator.machine_steps()[:2] == (last.x_steps, last.y_steps)
 
 
-def test_driver_refuses_a_configuration_that_is_not_the_plan(mechanism):
+def test_driver_refuses_a_configuration_that_is_not_the_plan(mechanism, tmp_path):
     plan = synthetic_guidewire_plan()
     q = plan_configurations_m_rad(plan)
     wrong = q[1].copy()
@@ -64,38 +73,44 @@ def test_driver_refuses_a_configuration_that_is_not_the_plan(mechanism):
     builder = DiagramBuilder()
     configuration = builder.AddSystem(ConstantVectorSource(wrong))
     step = builder.AddSystem(ConstantVectorSource([1.0]))
-    driver = builder.AddSystem(StepperDriver(plan, mechanism, simulator_time_scale=0.02))
-    builder.Connect(configuration.get_output_port(), driver.GetInputPort("configuration_m_rad"))
-    builder.Connect(step.get_output_port(), driver.GetInputPort("plan_step"))
-    simulator = Simulator(builder.Build())
-    try:
+    with simulated_session(mechanism, tmp_path / "run.jsonl") as session:
+        driver = builder.AddSystem(StepperDriver(plan, mechanism, session))
+        builder.Connect(configuration.get_output_port(),
+                        driver.GetInputPort("configuration_m_rad"))
+        builder.Connect(step.get_output_port(), driver.GetInputPort("plan_step"))
+        simulator = Simulator(builder.Build())
+        sent_on_connecting = sent_lines(session.log.path)
         with pytest.raises(PlanRefused, match="only executes plan steps"):
             simulator.AdvanceTo(0.2)
-        assert driver.simulator is None  # refused before connecting: nothing was sent
-    finally:
-        driver.close()
+        assert sent_lines(session.log.path) == sent_on_connecting  # refused: nothing was sent
+        assert session.simulator.machine_steps() == (0, 0, 0)
 
 
-def test_driver_refuses_a_plan_that_moves_the_catheter(mechanism):
+def test_driver_refuses_a_plan_that_moves_the_catheter(mechanism, tmp_path):
     plan = synthetic_guidewire_plan()
     plan.steps[2].rotation_deg[1] = 45.0
-    with pytest.raises(PlanRefused, match="drives only tool 1"):
-        StepperDriver(plan, mechanism)
+    with simulated_session(mechanism, tmp_path / "run.jsonl") as session:
+        with pytest.raises(PlanRefused, match="drives only tool 1"):
+            StepperDriver(plan, mechanism, session)
 
 
-def test_hardware_driver_needs_the_operator_at_v0(mechanism):
+def test_hardware_driver_needs_the_operator_at_v0(mechanism, tmp_path):
     plan = synthetic_guidewire_plan()
     q = plan_configurations_m_rad(plan)
     builder = DiagramBuilder()
     configuration = builder.AddSystem(ConstantVectorSource(q[0]))
     step = builder.AddSystem(ConstantVectorSource([0.0]))
-    driver = builder.AddSystem(StepperDriver(plan, mechanism, hardware=True,
-                                             port="/dev/ttyDOES_NOT_EXIST"))
-    builder.Connect(configuration.get_output_port(), driver.GetInputPort("configuration_m_rad"))
-    builder.Connect(step.get_output_port(), driver.GetInputPort("plan_step"))
-    simulator = Simulator(builder.Build())
-    with pytest.raises(ActuationError, match="operator_confirmed_at_v0=True; nothing was moved"):
-        simulator.AdvanceTo(0.1)
+    # A session on the robot that was never connected: the driver must refuse before using it.
+    session = GrblSession(GrblClient("/dev/ttyDOES_NOT_EXIST"), RunLog(tmp_path / "run.jsonl"))
+    with session:
+        driver = builder.AddSystem(StepperDriver(plan, mechanism, session))
+        builder.Connect(configuration.get_output_port(),
+                        driver.GetInputPort("configuration_m_rad"))
+        builder.Connect(step.get_output_port(), driver.GetInputPort("plan_step"))
+        simulator = Simulator(builder.Build())
+        with pytest.raises(ActuationError,
+                           match="operator_confirmed_at_v0=True; nothing was moved"):
+            simulator.AdvanceTo(0.1)
 
 
 def test_driver_behind_the_plan_source(mechanism, tmp_path):
@@ -104,16 +119,38 @@ def test_driver_behind_the_plan_source(mechanism, tmp_path):
     step_s = 0.5
     builder = DiagramBuilder()
     source = builder.AddSystem(plan_source.PlanSource(plan_source.plan_schedule(plan), step_s))
-    driver = builder.AddSystem(StepperDriver(plan, mechanism, simulator_time_scale=0.02,
-                                             period_s=step_s / 2, log_path=tmp_path / "r.jsonl"))
-    for name in ("configuration_m_rad", "plan_step"):
-        builder.Connect(source.GetOutputPort(name), driver.GetInputPort(name))
-    simulator = Simulator(builder.Build())
-    try:
+    with simulated_session(mechanism, tmp_path / "r.jsonl") as session:
+        driver = builder.AddSystem(StepperDriver(plan, mechanism, session, period_s=step_s / 2))
+        for name in ("configuration_m_rad", "plan_step"):
+            builder.Connect(source.GetOutputPort(name), driver.GetInputPort(name))
+        simulator = Simulator(builder.Build())
         simulator.AdvanceTo(step_s * len(plan.steps))
         context = driver.GetMyContextFromRoot(simulator.get_context())
         assert driver.GetOutputPort("step_done").Eval(context)[0] == len(plan.steps) - 1
         last = driver._program.moves[-1]
-        assert driver.simulator.machine_steps()[:2] == (last.x_steps, last.y_steps)
-    finally:
-        driver.close()
+        assert session.simulator.machine_steps()[:2] == (last.x_steps, last.y_steps)
+
+
+def test_each_context_is_a_run_from_v0(mechanism, tmp_path):
+    """The driver keeps its run in the Context: after the operator puts the robot back at V(0),
+    a new Context replays the plan on the same diagram and session."""
+    plan = synthetic_guidewire_plan()
+    q = plan_configurations_m_rad(plan)
+    builder = DiagramBuilder()
+    configuration = builder.AddSystem(zero_order_hold(q, 1.0))
+    step = builder.AddSystem(zero_order_hold(np.arange(len(q), dtype=float)[:, None], 1.0))
+    with simulated_session(mechanism, tmp_path / "run.jsonl") as session:
+        driver = builder.AddSystem(StepperDriver(plan, mechanism, session, period_s=0.5))
+        builder.Connect(configuration.get_output_port(),
+                        driver.GetInputPort("configuration_m_rad"))
+        builder.Connect(step.get_output_port(), driver.GetInputPort("plan_step"))
+        diagram = builder.Build()
+        last = driver._program.moves[-1]
+        for _ in range(2):
+            simulator = Simulator(diagram)
+            simulator.AdvanceTo(len(q) - 0.25)
+            context = driver.GetMyContextFromRoot(simulator.get_context())
+            assert driver.GetOutputPort("step_done").Eval(context)[0] == len(q) - 1
+            assert session.simulator.machine_steps()[:2] == (last.x_steps, last.y_steps)
+            session.simulator.hand_move_to(0.0, 0.0)  # back to V(0), where the run started
+        assert [r["kind"] for r in read_log(session.log.path)].count("zero") == 2

@@ -9,17 +9,20 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
+from drake_cath.actuation.mechanism import load_mechanism
+from drake_cath.actuation.session import open_session
+from drake_cath.actuation.stepper_driver import StepperDriver
 from drake_cath.anatomy.anatomy import load_anatomy
 from drake_cath.core.errors import PlanningError
+from drake_cath.core.tools import load_tool
+from drake_cath.core.units import MM
 from drake_cath.statics.telescoping import TelescopingStatics
 from drake_cath.systems.diagram import build_diagram
 from drake_cath.systems.plan_source import PlanSource, Schedule, plan_schedule
 from drake_cath.systems.scripted import scripted_plan
 from drake_cath.systems.statics_system import StaticsSystem
-from drake_cath.core.tools import load_tool
 
 ROOT = Path(__file__).resolve().parents[1]
-MM = 1e-3
 STEP_S = 0.25
 # Guidewire then catheter; V(0) is the paper's 12.5 mm (10 segments) for both.
 STEPS = [([10, 10], [0.0, 0.0]), ([14, 10], [0.0, 0.0]), ([18, 12], [0.0, 0.0]),
@@ -73,7 +76,8 @@ def test_statics_system_equals_direct_quasi_static_moves(setup):
         nodes = nodes.reshape(num_nodes, 3)
         M = max(result.segments)
         np.testing.assert_allclose(nodes[:M + 1], result.p_W, rtol=0, atol=1e-12)
-        np.testing.assert_array_equal(nodes[M + 1:], np.tile(result.p_W[-1], (num_nodes - M - 1, 1)))
+        np.testing.assert_array_equal(nodes[M + 1:],
+                                      np.tile(result.p_W[-1], (num_nodes - M - 1, 1)))
         np.testing.assert_array_equal(station.diagram.GetOutputPort("tool_segments").Eval(context),
                                       result.segments)
         tip = station.diagram.GetOutputPort("tip_position_W_m").Eval(context)
@@ -212,8 +216,8 @@ def test_stepper_driver_slot_receives_the_source_ports(setup):
             self.seen = []
             self.DeclareVectorInputPort("configuration_m_rad", 4)
             self.DeclareVectorInputPort("plan_step", 1)
-            self.DeclareVectorOutputPort("step_done", 1,
-                                         lambda c, o: o.SetFromVector(self.get_input_port(1).Eval(c)))
+            self.DeclareVectorOutputPort(
+                "step_done", 1, lambda c, o: o.SetFromVector(self.get_input_port(1).Eval(c)))
             self.DeclarePeriodicPublishEvent(STEP_S, 0.0, self._record)
 
         def _record(self, context):
@@ -234,18 +238,17 @@ def test_stepper_driver_slot_receives_the_source_ports(setup):
 def test_real_stepper_driver_executes_the_replayed_plan(setup, tmp_path):
     """The actuation StepperDriver (simulated GRBL controller on a pty) in the same diagram
     that solves and draws the plan: the machine ends where the plan's last step puts it."""
-    stepper = pytest.importorskip("drake_cath.actuation.stepper_driver")
-    from drake_cath.actuation.mechanism import load_mechanism
     anatomy, statics, _ = setup
     # The paper's robot drives the guidewire only: the catheter stays at V(0).
     plan = scripted_plan(anatomy, statics, [([10, 10], [0.0, 0.0]), ([14, 10], [0.0, 0.0]),
                                             ([14, 10], [30.0, 0.0]), ([18, 10], [30.0, 0.0])])
-    driver = stepper.StepperDriver(plan, load_mechanism(ROOT / "hardware/paper_actuator.yaml"),
-                                   simulator_time_scale=0.02, period_s=STEP_S / 2,
-                                   log_path=tmp_path / "run.jsonl")
-    station = build_diagram(plan, statics, anatomy, step_duration_s=STEP_S, stepper_driver=driver)
-    simulator = Simulator(station.diagram)
-    try:
+    mechanism = load_mechanism(ROOT / "hardware/paper_actuator.yaml")
+    with open_session(mechanism, tmp_path / "run.jsonl", simulator_time_scale=0.02,
+                      source="test_diagram") as session:
+        driver = StepperDriver(plan, mechanism, session, period_s=STEP_S / 2)
+        station = build_diagram(plan, statics, anatomy, step_duration_s=STEP_S,
+                                stepper_driver=driver)
+        simulator = Simulator(station.diagram)
         simulator.AdvanceTo(len(plan.steps) * STEP_S)
         context = simulator.get_context()
         assert station.diagram.GetOutputPort("step_done").Eval(context)[0] == 3
@@ -254,5 +257,3 @@ def test_real_stepper_driver_executes_the_replayed_plan(setup, tmp_path):
         assert abs(measured[1] - math.radians(30.0)) <= math.radians(0.375)  # one microstep
         np.testing.assert_allclose(station.diagram.GetOutputPort("tip_position_W_m").Eval(context),
                                    np.array(plan.steps[-1].tip_mm) * MM, atol=1e-12)
-    finally:
-        driver.close()

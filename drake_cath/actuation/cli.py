@@ -5,14 +5,16 @@ import sys
 import time
 from pathlib import Path
 
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
 from drake_cath.actuation.executor import PlanRun
 from drake_cath.actuation.gcode import build_program
-from drake_cath.actuation.grbl_client import GrblClient
 from drake_cath.actuation.grbl_codes import ExecutionInterrupted, PlanRefused
 from drake_cath.actuation.mechanism import (DEFAULT_MECHANISM, format_setting, load_mechanism,
                                             read_settings_comments, settings_mismatches)
-from drake_cath.actuation.run_log import RunLog, file_sha256, read_log, resume_state
-from drake_cath.actuation.simulator import SimulatedGrblController
+from drake_cath.actuation.run_log import file_sha256, read_log, resume_state
+from drake_cath.actuation.session import open_session
 from drake_cath.core.errors import ActuationError, DrakeCathError
 from drake_cath.core.plan_file import read_plan
 
@@ -97,43 +99,23 @@ def run(args) -> int:
     if program is not None and not confirm(f"Execute {program.num_steps} plan steps on "
                                            f"{'the SIMULATOR' if args.simulator else args.port}?"):
         raise PlanRefused("not confirmed; nothing was sent.")
-    simulator = None
-    if args.simulator:
-        simulator = SimulatedGrblController(mechanism.grbl_settings(),
-                                            time_scale=args.simulator_time_scale).start()
-    port = simulator.port if simulator else args.port
     log_path = args.log or args.resume or _default_log(args.plan)
-    log = RunLog(log_path)
-    log.write("session", plan=str(args.plan) if args.plan else None,
-              plan_sha256=file_sha256(args.plan) if args.plan else None,
-              mechanism=mechanism.path, port=port, simulator=bool(simulator),
-              stage_position_at_start_mm=mechanism.insertion.stage_position_at_start_mm,
-              resume_of=str(args.resume) if args.resume else None, argv=sys.argv[1:])
-    banner_timeout = args.banner_timeout or (0.3 if simulator else 2.5)
-    client = GrblClient(port, baud=args.baud, log=log.serial_callback,
-                        banner_timeout_s=banner_timeout)
-    try:
-        try:
-            client.connect()
-        except ActuationError as e:  # nothing was sent: says nothing about the position
-            log.write("connect_failed", durable=True, message=str(e))
-            raise
+    with open_session(mechanism, log_path, port=None if args.simulator else args.port,
+                      baud=args.baud, banner_timeout_s=args.banner_timeout or None,
+                      simulator_time_scale=args.simulator_time_scale,
+                      plan=str(args.plan) if args.plan else None,
+                      plan_sha256=file_sha256(args.plan) if args.plan else None,
+                      stage_position_at_start_mm=mechanism.insertion.stage_position_at_start_mm,
+                      resume_of=str(args.resume) if args.resume else None,
+                      argv=sys.argv[1:]) as session:
         if args.check_settings or args.apply_settings:
-            status = _settings(client, mechanism, args.apply_settings, confirm)
+            status = _settings(session.client, mechanism, args.apply_settings, confirm)
             if program is None:
                 return status
-        return _execute(program, client, log, resume, args, confirm, log_path)
-    finally:
-        client.close()
-        log.close()
-        if simulator:
-            simulator.close()
+        return _execute(program, session.client, session.log, resume, args, confirm, log_path)
 
 
 def _execute(program, client, log, resume, args, confirm, log_path) -> int:
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
     console = Console(stderr=True)
     hint = (f"Resume: drake-cath execute {args.plan} "
             f"{'--simulator' if args.simulator else '--port ' + args.port} --resume {log_path}")

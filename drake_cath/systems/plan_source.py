@@ -1,23 +1,5 @@
-"""PlanSource: the planner-driven source of the tools' configuration V(t).
-
-Outputs, piecewise constant in time (plan step k is held on [k·T, (k+1)·T), T = the step
-duration; the last step is held forever):
-
-- `configuration_m_rad`: [insertion_1 (m), rotation_1 (rad), insertion_2, ...], innermost tool
-  first, insertion δ_j = M_j·l;
-- `plan_step`: a 1-vector, the index k of the current step.
-
-Replanning hook (for a later fluoroscopy loop): the optional input `tip_estimate_W_m` takes a
-measured tip position. When it is connected and a `replanner` callable is given, the source
-compares the estimate with the step's planned tip once per step, half a step after the step
-starts (when the quasi-static shape has settled and an image of it exists). If they differ by
-more than `replan_threshold_m`, it calls `replanner(ReplanRequest)`; the callable returns a new
-`Schedule` starting at the current configuration (its row 0), or None to keep the plan. The
-source splices it in after the current step, so `plan_step` keeps counting forward in time
-over the sequence actually executed; `schedule(context)` returns that sequence. The schedule
-lives in the context's abstract state, so a replanned run does not alter the system and a new
-context replays the original plan.
-"""
+"""PlanSource: the planner-driven source of the tools' configuration V(t), and the Schedule
+(one configuration per plan step) that it plays."""
 
 import dataclasses
 import math
@@ -29,8 +11,8 @@ from pydrake.systems.framework import LeafSystem
 
 from drake_cath.core.errors import PlanningError
 from drake_cath.core.plan_file import Plan
+from drake_cath.core.units import MM
 
-MM = 1e-3
 # Step boundaries are k·T in floating point; this keeps t = k·T from rounding down to k - 1.
 _TIME_EPSILON = 1e-9
 
@@ -66,6 +48,33 @@ def plan_schedule(plan: Plan) -> Schedule:
 
 
 class PlanSource(LeafSystem):
+    """Plays a Schedule with piecewise constant outputs: plan step k is held on
+    [k·T, (k+1)·T), T = `step_duration_s`, and the last step is held forever.
+
+    .. pydrake_system::
+
+        name: PlanSource
+        input_ports:
+        - tip_estimate_W_m (optional)
+        output_ports:
+        - configuration_m_rad
+        - plan_step
+
+    `configuration_m_rad` is [insertion_1 (m), rotation_1 (rad), insertion_2, ...], innermost
+    tool first, insertion δ_j = M_j·l; `plan_step` a 1-vector, the index k of the current step.
+
+    Replanning hook (for a later fluoroscopy loop): `tip_estimate_W_m` takes a measured tip
+    position. When it is connected and a `replanner` callable is given, the source compares
+    the estimate with the step's planned tip once per step, half a step after the step starts
+    (when the quasi-static shape has settled and an image of it exists). If they differ by more
+    than `replan_threshold_m`, it calls `replanner(ReplanRequest)`; the callable returns a new
+    `Schedule` starting at the current configuration (its row 0), or None to keep the plan. The
+    source splices it in after the current step, so `plan_step` keeps counting forward in time
+    over the sequence actually executed; `schedule(context)` returns that sequence. The
+    schedule lives in the context's abstract state, so a replanned run does not alter the
+    system and a new context replays the original plan.
+    """
+
     def __init__(self, schedule: Schedule, step_duration_s: float,
                  replanner: Optional[Callable[[ReplanRequest], Optional[Schedule]]] = None,
                  replan_threshold_m: float = 2.0 * MM):

@@ -12,9 +12,8 @@ import numpy as np
 from drake_cath import __version__
 from drake_cath.core.errors import PlanningError
 from drake_cath.core.plan_file import Plan, PlanStep
+from drake_cath.core.units import MM
 from drake_cath.statics.telescoping import TelescopingStatics
-
-MM = 1e-3
 
 
 def _pose_mm(X) -> list:

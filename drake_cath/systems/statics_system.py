@@ -1,25 +1,5 @@
-"""StaticsSystem: the tools' quasi-static shape for the configuration V on its input.
-
-Input `configuration_m_rad` ([insertion_j (m), rotation_j (rad)] per tool, innermost first).
-Insertions are rounded to whole segments (M_j = round(δ_j / l)), the model's resolution.
-
-Outputs (all computed from the state, so they do not feed through from the input):
-- `node_positions_W_m`: 3·(N+1) numbers, the shared centreline's nodes [x0, y0, z0, x1, ...]
-  (node 0 at the introducer), N = `max_segments` (the diagram passes the plan's longest
-  insertion, at least the tools' travel / l). Nodes beyond the longest tool repeat its last
-  node, so the vector is always a valid polyline.
-- `tool_segments`: one number per tool, M_j: tool j occupies nodes 0..M_j.
-- `tip_position_W_m`: node M_0, the tip of the innermost tool.
-- `shape`: the whole StaticsResult (an abstract port), for anything else.
-
-Warm start. A wire's equilibrium depends on its history, so its shape is state, not a function
-of V: the last StaticsResult lives in the context's abstract state. An unrestricted update
-(at initialization, then every `update_period_s`) solves for a new V warm-started from that
-stored shape and replaces it; an unchanged V keeps it. Events scheduled at the same time as
-the PlanSource's step change see the new V because the PlanSource's outputs are functions of
-time. A failed solve raises PlanningError: a plan step that the statics cannot reach from the
-previous shape is not a quasi-static move of the real wire.
-"""
+"""StaticsSystem: the tools' quasi-static shape for the configuration V on its input, solved
+by TelescopingStatics warm-started from the previous shape."""
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -27,8 +7,6 @@ from pydrake.systems.framework import LeafSystem
 
 from drake_cath.core.errors import PlanningError
 from drake_cath.statics.telescoping import StaticsResult, TelescopingStatics
-
-MM = 1e-3
 
 
 def segments_and_rotations(configuration_m_rad, segment_length_m: float):
@@ -39,12 +17,46 @@ def segments_and_rotations(configuration_m_rad, segment_length_m: float):
 
 
 def _unsolved(num_tools: int) -> StaticsResult:
-    return StaticsResult(success=False, status="not solved yet", solver="", segments=[0] * num_tools,
-                         rotations_rad=[0.0] * num_tools, energy_J=float("nan"),
-                         max_violation_m=float("nan"), solve_time_s=0.0)
+    return StaticsResult(success=False, status="not solved yet", solver="",
+                         segments=[0] * num_tools, rotations_rad=[0.0] * num_tools,
+                         energy_J=float("nan"), max_violation_m=float("nan"), solve_time_s=0.0)
 
 
 class StaticsSystem(LeafSystem):
+    """The tools' quasi-static shape for the configuration on its input.
+
+    .. pydrake_system::
+
+        name: StaticsSystem
+        input_ports:
+        - configuration_m_rad
+        output_ports:
+        - node_positions_W_m
+        - tool_segments
+        - tip_position_W_m
+        - shape
+
+    `configuration_m_rad` is [insertion_j (m), rotation_j (rad)] per tool, innermost first;
+    insertions are rounded to whole segments (M_j = round(δ_j / l)), the model's resolution.
+
+    The outputs are computed from the state, so they do not feed through from the input:
+    `node_positions_W_m` has 3·(N+1) numbers, the shared centreline's nodes [x0, y0, z0, x1,
+    ...] (node 0 at the introducer), N = `max_segments` (the diagram passes the plan's longest
+    insertion, at least the tools' travel / l); nodes beyond the longest tool repeat its last
+    node, so the vector is always a valid polyline. `tool_segments` has one number per tool,
+    M_j: tool j occupies nodes 0..M_j. `tip_position_W_m` is node M_0, the tip of the innermost
+    tool, and `shape` the whole StaticsResult (an abstract port), for anything else.
+
+    Warm start. A wire's equilibrium depends on its history, so its shape is state, not a
+    function of V: the last StaticsResult lives in the context's abstract state. An
+    unrestricted update (at initialization, then every `update_period_s`) solves for a new V
+    warm-started from that stored shape and replaces it; an unchanged V keeps it. Events
+    scheduled at the same time as the PlanSource's step change see the new V because the
+    PlanSource's outputs are functions of time. A failed solve raises PlanningError: a plan
+    step that the statics cannot reach from the previous shape is not a quasi-static move of
+    the real wire.
+    """
+
     def __init__(self, statics: TelescopingStatics, update_period_s: float,
                  initial_shape: StaticsResult | None = None, max_segments: int | None = None):
         """`initial_shape` (optional) warm-starts the first solve, e.g. with the planner's

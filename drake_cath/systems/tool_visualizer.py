@@ -1,16 +1,5 @@
-"""ToolVisualizer: draws each tool in Meshcat as a sphere per node and a cylinder per segment.
-
-Meshcat animations (and so the HTML replay) carry only transforms and properties, not new
-geometry, so every node and segment a tool can ever have is created once, at construction,
-and each publish moves them with SetTransform (passing the context time, which Meshcat records
-when a recording is running). A segment that is not inserted is parked on the tool's last
-inserted segment and a node on its tip node: same radius, same colour, hidden without a
-property change. The replay interpolates between published frames, so a newly inserted segment
-then grows out of the tip instead of flying in from elsewhere. Tools are drawn innermost first, each at its own radius, so an outer catheter sheathes
-the guidewire where they overlap.
-
-Inputs: `node_positions_W_m` and `tool_segments` (the StaticsSystem's outputs).
-"""
+"""ToolVisualizer: draws each tool in Meshcat as a sphere per node and a cylinder per
+segment."""
 
 from typing import Sequence
 
@@ -34,6 +23,26 @@ def segment_pose(p_start, p_end) -> RigidTransform:
 
 
 class ToolVisualizer(LeafSystem):
+    """Draws the tools in the caller's Meshcat from the StaticsSystem's outputs.
+
+    .. pydrake_system::
+
+        name: ToolVisualizer
+        input_ports:
+        - node_positions_W_m
+        - tool_segments
+
+    Meshcat animations (and so the HTML replay) carry only transforms and properties, not new
+    geometry, so every node and segment a tool can ever have is created once, at construction,
+    and each publish moves them with SetTransform (passing the context time, which Meshcat
+    records when a recording is running). A segment that is not inserted is parked on the
+    tool's last inserted segment and a node on its tip node: same radius, same colour, hidden
+    without a property change. The replay interpolates between published frames, so a newly
+    inserted segment then grows out of the tip instead of flying in from elsewhere. Tools are
+    drawn innermost first, each at its own radius, so an outer catheter sheathes the guidewire
+    where they overlap.
+    """
+
     def __init__(self, meshcat: Meshcat, tools: Sequence[ToolSpec], segment_length_m: float,
                  num_nodes: int, publish_period_s: float, publish_offset_s: float = 0.0,
                  prefix: str = "tools", rgba: Sequence[Sequence[float]] | None = None):

@@ -23,9 +23,9 @@ from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
 from drake_cath.core.plan_file import Plan  # noqa: E402
+from drake_cath.core.units import MM  # noqa: E402
 from drake_cath.viz.views import View, anatomy_views  # noqa: E402
 
-MM = 1e-3
 VESSEL_RGB = np.array([0.90, 0.55, 0.52])
 PATH_COLOUR = "#1f3a93"
 EXPLORED_COLOUR = "#555555"
@@ -181,7 +181,8 @@ def plot_plan(plan: Plan, anatomy, explored_tips_mm: np.ndarray, path, *,
     result = plan.result or {}
     name = plan.anatomy.get("name") or getattr(anatomy.spec, "name", "")
     status = "reached" if result.get("reached") else "NOT reached"
-    summary = (f"{name}: target {status}, tip error {result.get('tip_error_mm', float('nan')):.2f} mm, "
+    tip_error_mm = result.get("tip_error_mm", float("nan"))
+    summary = (f"{name}: target {status}, tip error {tip_error_mm:.2f} mm, "
                f"{len(plan.steps)} steps, {result.get('explored', len(explored))} explored "
                f"configurations, {result.get('planning_s', float('nan')):.1f} s planning")
     fig.suptitle(title or summary, fontsize=11)

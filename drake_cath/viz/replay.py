@@ -24,12 +24,12 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 
 from drake_cath.core.plan_file import Plan
+from drake_cath.core.units import MM
 from drake_cath.statics.telescoping import StaticsResult, TelescopingStatics
 from drake_cath.systems.diagram import (DEFAULT_STEP_DURATION_S, CatheterDiagram, build_diagram,
                                         make_meshcat)
 from drake_cath.viz.views import anatomy_views
 
-MM = 1e-3
 LAO_DEG = 30.0
 # A replay must land on the plan's recorded tips (the plan is a sequence of warm-started solves).
 TIP_AGREEMENT_MM = 0.1
