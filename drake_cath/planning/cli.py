@@ -4,6 +4,7 @@ and DIR/plan.png (the paper's Fig. 4 views). Exit 0 only when the goal was reach
 
 import argparse
 import importlib
+import logging
 import math
 import sys
 from pathlib import Path
@@ -37,7 +38,8 @@ def register(subparsers):
                         "elsewhere on is discarded and the search goes on (default: the "
                         "scenario's planner.verify_with)")
     p.add_argument("--verbose", action="store_true",
-                   help="print every explored configuration (to stderr)")
+                   help="print every explored configuration and the libraries' log lines (to "
+                        "stderr)")
     p.set_defaults(func=run)
 
 
@@ -59,7 +61,15 @@ def _progress():
                     TimeElapsedColumn(), console=Console(stderr=True), transient=False)
 
 
+def _library_logging(verbose: bool):
+    """Drake logs at INFO by default, e.g. "Meshcat listening for connections at http://..."
+    for the Meshcat that only records replay.html and that nobody opens: the command prints
+    its own progress and summary, and Drake's lines only with --verbose."""
+    logging.getLogger("drake").setLevel(logging.INFO if verbose else logging.WARNING)
+
+
 def run(args: argparse.Namespace) -> int:
+    _library_logging(args.verbose)
     scenario = planning_run.with_overrides(
         load_scenario(args.scenario), mode=args.mode, seed=args.seed, solver=args.solver,
         max_explored=args.max_explored, time_budget_s=args.time_budget,
