@@ -1,4 +1,4 @@
-"""`drake-cath anatomy inspect`: the JSON keys of DESIGN.md and the PNG, on a tube whose
+"""`drake-cath anatomy inspect`: the JSON keys of docs/design.md and the PNG, on a tube whose
 exact answers are known."""
 
 import json

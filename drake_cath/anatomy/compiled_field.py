@@ -1,6 +1,6 @@
 """Compiled (numba) evaluation of the anatomy's smooth signed distance
 (anatomy.sdf.SmoothSignedDistance: tricubic B-splines on coarse bricks, plus the optional
-fine correction tiles), for the fast statics path (fast_statics.CompiledSmoothLumen), which
+fine correction tiles), for the fast statics path (CompiledSmoothLumen below), which
 checks it against the field's own numpy evaluation on probe points before using it."""
 
 import weakref

@@ -1,7 +1,7 @@
 """Piecewise-constant-curvature chain: node poses and analytic Jacobians (pure numpy).
 
 Segment i has a bending vector γ_i ∈ R³ (x, y bending; z torsion) in its own frame and
-length l. With the paper's slips corrected (see DESIGN.md):
+length l. With the paper's slips corrected (see docs/design.md):
 
     R_i = R_{i-1} exp([γ_i]^)
     p_i = p_{i-1} + l R_{i-1} J(γ_i) e3,   J(ω) = I + a(θ)[ω]^ + b(θ)[ω]^²,  θ = |ω|,

@@ -1,4 +1,4 @@
-# The robustness study's default grid, written out (drake_cath.study_grid.GridSpec): the
+# The robustness study's default grid, written out (drake_cath.study.grid.GridSpec): the
 # paper's one-axis sweeps (section IV-B: ±15 mm and ±15° in 2.5 steps), a coarser joint grid
 # of each pair of axes, and the coronal-plane frame of the bundled arches (DICOM LPS axes:
 # x = patient left, y = posterior, z = superior; models/anatomy/README.md).
