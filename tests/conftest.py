@@ -49,7 +49,7 @@ target_mm: [{t[0]:.3f}, {t[1]:.3f}, {t[2]:.3f}]
 target_tolerance_mm: {TOLERANCE_MM}
 travel_mm: [20.0, 0.0]
 planner: {{mode: guided, max_explored: 30, step_segments: 1, step_rotation_deg: 30}}
-statics: {{solver: snopt}}
+statics: !Snopt {{}}
 """
 
 

@@ -12,7 +12,7 @@ import trimesh
 
 from drake_cath.statics import kernels as fk
 from drake_cath.anatomy.exact_distance import IglExactDistance, ScreenedPenetration
-from drake_cath.statics.sqp import _flip_negative_eigenvalues
+from drake_cath.statics.qp import flip_negative_eigenvalues
 from drake_cath.core.kinematics import ChainState, base_rotation
 from drake_cath.statics.telescoping import TelescopingStatics
 from drake_cath.core.tools import load_tool
@@ -81,7 +81,7 @@ def test_partial_eigenvalue_flip_is_the_full_one(case):
         values[4] = -2e-4
     H = (Q * values) @ Q.T
     H = 0.5 * (H + H.T)
-    modified, shift = _flip_negative_eigenvalues(H)
+    modified, shift = flip_negative_eigenvalues(H)
     reference, reference_shift = _full_flip(H)
     assert np.max(np.abs(modified - reference)) <= 1e-13 * np.max(np.abs(reference))
     # Weyl: a backward-stable eigensolver moves each eigenvalue by O(ε‖H‖) = O(1e-11) here,

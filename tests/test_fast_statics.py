@@ -11,9 +11,10 @@ import pytest
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 
 from drake_cath.statics import kernels as fk
-from drake_cath.statics.sqp import FastOptions, SqpSolver, _Point, solve_fast
 from drake_cath.core.kinematics import ChainState, base_rotation
 from drake_cath.core.lumen import FreeSpace, TorusLumen, TubeLumen
+from drake_cath.statics.program import build_program
+from drake_cath.statics.sqp import FastSqp, SqpSolver, _Point
 from drake_cath.statics.telescoping import TelescopingStatics
 from drake_cath.core.tools import load_tool
 from drake_cath.statics.validation import torus_tube_case
@@ -137,13 +138,14 @@ def test_fast_path_evaluates_the_same_mathematical_program():
     statics, theta = torus_tube_case("fast")
     problem = statics.problem([30], [theta], tip_force_W=[0.0, 0.01, 0.02])
     x = (problem.gamma_rest + rng.normal(size=problem.gamma_rest.shape) * 0.05).ravel()
-    prog, _ = statics.build_program(problem)
+    program = build_program(statics, problem)
+    prog = program.prog
     x_ad = InitializeAutoDiff(x)
     costs = [b.evaluator().Eval(x_ad) for b in prog.GetAllCosts()]
     cost = sum(ExtractValue(c).ravel()[0] for c in costs)
     cost_grad = sum(ExtractGradient(c).ravel() for c in costs)
-    (constraint,) = prog.GetAllConstraints()
-    c_ad = constraint.evaluator().Eval(x_ad)
+    assert len(prog.GetAllConstraints()) == 1
+    c_ad = program.lumen.evaluator().Eval(x_ad)
     point = _Point(SqpSolver(statics, problem), x)
     assert point.f == pytest.approx(cost, rel=1e-12)
     assert np.allclose(point.grad, cost_grad, rtol=0, atol=1e-12 * np.max(np.abs(cost_grad)))
@@ -258,10 +260,11 @@ def test_a_failed_fast_iteration_falls_back_to_snopt():
     fast, theta = torus_tube_case("fast")
     snopt, _ = torus_tube_case("snopt")
     problem = fast.problem([30], [theta])
-    result = solve_fast(fast, problem, None, time.perf_counter(),
-                        FastOptions(max_iterations=1))
+    result = FastSqp(max_iterations=1).solve(fast, problem, None, time.perf_counter())
     assert result.solver == "fast->snopt" and result.status.startswith("fast failed")
     assert result.success
+    # The wall forces come from SNOPT's duals on the lumen constraint.
+    assert len(result.multipliers) == 30 and len(result.active_set) >= 1
     reference = snopt.solve([30], [theta])
     assert abs(result.energy_J - reference.energy_J) <= 1e-8 * abs(reference.energy_J)
 

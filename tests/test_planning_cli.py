@@ -11,8 +11,10 @@ from drake_cath.cli import main
 from drake_cath.core.errors import ConfigError
 from drake_cath.core.plan_file import read_plan
 from drake_cath.planning.planner import replay_steps
-from drake_cath.planning.run import plan_controls
+from drake_cath.planning.run import plan_controls, with_overrides
 from drake_cath.planning.scenario import build_statics, load_scenario
+from drake_cath.statics.program import Snopt
+from drake_cath.statics.sqp import FastSqp
 
 ROOT = Path(__file__).resolve().parents[1]
 ARCH = ROOT / "models" / "anatomy" / "arch_type1.yaml"
@@ -157,6 +159,35 @@ def test_scenario_with_unknown_key_is_a_clear_error(tmp_path):
         load_scenario(path)
 
 
+def _scenario_with_statics(tmp_path, statics: str) -> Path:
+    path = _scenario(tmp_path)
+    path.write_text(path.read_text() + f"statics: {statics}\n")
+    return path
+
+
+def test_scenario_chooses_the_statics_backend_by_tag(tmp_path):
+    assert load_scenario(_scenario(tmp_path)).statics == Snopt()
+    s = load_scenario(_scenario_with_statics(tmp_path, "!FastSqp {max_iterations: 50}"))
+    assert s.statics == FastSqp(max_iterations=50)
+    # --solver names the backend: the scenario's own (with its options) or a default one.
+    assert with_overrides(s, solver="fast").statics == FastSqp(max_iterations=50)
+    assert with_overrides(s, solver="snopt").statics == Snopt()
+    with pytest.raises(ConfigError, match="got 'snoptt'"):
+        with_overrides(s, solver="snoptt")
+
+
+@pytest.mark.parametrize("statics, message", [
+    ("!FastSQP {}", "tag value 'FastSQP'"),
+    ("!FastSqp {max_iteration: 5}", "max_iteration"),
+    ("!FastSqp {max_iterations: 0}", "'max_iterations' must be positive"),
+    ("{solver: fast}", "chosen by a tag")])
+def test_misspelt_statics_backend_is_a_clear_error(tmp_path, statics, message):
+    path = _scenario_with_statics(tmp_path, statics)
+    with pytest.raises(ConfigError, match=message) as error:
+        load_scenario(path)
+    assert path.name in str(error.value)
+
+
 def test_scenario_with_missing_anatomy_is_a_clear_error(tmp_path):
     path = tmp_path / "s.yaml"
     path.write_text("anatomy: nowhere/arch.yaml\ntools: [radifocus_glidewire_035]\n"
@@ -174,6 +205,7 @@ def test_bundled_scenarios_load():
         assert s.anatomy_path().is_file() or "stEVE" in s.anatomy
         assert s.segment_length_mm == 1.25
         assert len(s.initial_insertion_mm) == len(s.tools)
+        assert s.statics.name == "fast"
         assert all(d >= s.segment_length_mm for d in s.initial_insertion_mm)
 
 
@@ -196,7 +228,6 @@ def test_guided_reaches_lcca_on_default_arch_without_entering_lsa(tmp_path):
     assert plan.extra["verification"]["solver"] == "snopt"
     assert plan.extra["verification"]["agreed"]
     from drake_cath.anatomy.anatomy import load_anatomy
-    from drake_cath.planning.run import with_overrides
     scenario = with_overrides(load_scenario(scenario_path), solver="fast")
     anatomy = load_anatomy(scenario.anatomy_path())
     statics = build_statics(scenario, anatomy)

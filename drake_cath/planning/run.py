@@ -17,11 +17,12 @@ from typing import Callable, Optional
 import numpy as np
 
 import drake_cath
-from drake_cath.core.errors import PlanningError
+from drake_cath.core.errors import ConfigError, PlanningError
 from drake_cath.core.plan_file import Plan, PlanStep
 from drake_cath.planning.planner import (MAX_PENETRATION_M, PlanningResult, SearchSpace, Task,
                                          iter_replay, replay_steps)
-from drake_cath.planning.scenario import Scenario, build_statics
+from drake_cath.planning.scenario import Scenario, build_statics, validate_scenario
+from drake_cath.statics.telescoping import backend_named
 
 MM = 1e-3
 # A step reproduces when every node of the reference's shape is this close to the plan's:
@@ -47,21 +48,25 @@ class PlanOutcome:
 
 def with_overrides(scenario: Scenario, mode=None, seed=None, solver=None, max_explored=None,
                    time_budget_s=None, verify_with=None) -> Scenario:
+    """The scenario with these settings replaced. `solver` names a backend (snopt | ipopt |
+    fast): the scenario's own when it has that name (with its options), else the default."""
     s = dataclasses.replace(scenario, planner=dataclasses.replace(scenario.planner),
                             statics=dataclasses.replace(scenario.statics))
     if mode is not None:
         s.planner.mode = mode
     if seed is not None:
         s.planner.seed = int(seed)
-    if solver is not None:
-        s.statics.solver = solver
+    if solver is not None and solver != s.statics.name:
+        try:
+            s.statics = backend_named(solver)
+        except ValueError as e:
+            raise ConfigError(f"{s.path or s.name}: {e}.") from None
     if max_explored is not None:
         s.planner.max_explored = int(max_explored)
     if time_budget_s is not None:
         s.planner.time_budget_s = float(time_budget_s)
     if verify_with is not None:
         s.planner.verify_with = None if verify_with == "none" else verify_with
-    from drake_cath.planning.scenario import validate_scenario
     return validate_scenario(s)
 
 

@@ -1,6 +1,8 @@
 """A planning scenario (models/scenarios/*.yaml): the anatomy, the tools, where they start and
 how the planner and the statics run. Loaded with pydrake's yaml_load_typed, so a misspelt key
-is an error that names the file and the field.
+is an error that names the file and the field. The statics backend is a tagged choice, as in
+Drake's examples/hardware_sim: `statics: !FastSqp {max_iterations: 200}`, `!Snopt {}` or
+`!Ipopt {}` (untagged: Snopt).
 
 Lengths are in mm and angles in degrees here (the YAML's units); `build_statics` turns them
 into the SI statics. Paths (the anatomy YAML, tool YAMLs) are relative to the scenario file.
@@ -15,18 +17,21 @@ Step sizes left at null are derived from the task and the tools (see `derived_st
 import dataclasses
 import math
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Union
 
 import numpy as np
 
-from drake_cath.core.config import load_typed
+from drake_cath.core.config import check_positive, load_typed
 from drake_cath.core.errors import ConfigError
 from drake_cath.core.tools import ToolSpec, load_tool, segment_properties
+from drake_cath.statics.program import Ipopt, Snopt
+from drake_cath.statics.sqp import FastSqp
+from drake_cath.statics.telescoping import BACKENDS, TelescopingStatics
 
 MM = 1e-3
 PLANNER_MODES = ("paper", "guided")
-SOLVERS = ("snopt", "ipopt", "fast")
-REFERENCE_SOLVERS = ("snopt", "ipopt")
+SOLVERS = tuple(backend.name for backend in BACKENDS)
+REFERENCE_SOLVERS = (Snopt.name, Ipopt.name)
 
 
 @dataclasses.dataclass
@@ -52,11 +57,6 @@ class PlannerSettings:
 
 
 @dataclasses.dataclass
-class StaticsSettings:
-    solver: str = "snopt"  # snopt | ipopt | fast
-
-
-@dataclasses.dataclass
 class Scenario:
     name: str = ""
     anatomy: str = ""  # anatomy YAML, relative to this file
@@ -70,7 +70,8 @@ class Scenario:
     target_mm: Optional[list[float]] = None
     target_tolerance_mm: Optional[float] = None
     planner: PlannerSettings = dataclasses.field(default_factory=PlannerSettings)
-    statics: StaticsSettings = dataclasses.field(default_factory=StaticsSettings)
+    # The statics backend (statics.telescoping.Backend, spelt out for yaml_load_typed).
+    statics: Union[Snopt, Ipopt, FastSqp] = dataclasses.field(default_factory=Snopt)
     description: str = ""
 
     # Set by load_scenario.
@@ -121,7 +122,13 @@ class Scenario:
 def load_scenario(path) -> Scenario:
     """Loads and checks a scenario YAML; raises ConfigError naming the problem and the fix."""
     path = Path(path)
-    scenario = load_typed(Scenario, path, what="scenario")
+    try:
+        scenario = load_typed(Scenario, path, what="scenario")
+    except ConfigError as e:
+        if "['solver']" not in str(e) and "for 'statics'" not in str(e):
+            raise
+        raise ConfigError(f"{e} The statics backend is chosen by a tag: 'statics: "
+                          f"!FastSqp {{}}' (or !Snopt {{}}, !Ipopt {{}}).") from None
     scenario.path = str(path.resolve())
     if not scenario.name:
         scenario.name = path.stem
@@ -173,9 +180,11 @@ def validate_scenario(s: Scenario) -> Scenario:
                           f"solver; use one of {', '.join(REFERENCE_SOLVERS)}, or null.")
     if p.max_verify_rounds < 1:
         raise ConfigError(f"{where}: planner.max_verify_rounds must be at least 1.")
-    if s.statics.solver not in SOLVERS:
-        raise ConfigError(f"{where}: statics.solver '{s.statics.solver}' is unknown; use one "
-                          f"of {', '.join(SOLVERS)}.")
+    if not isinstance(s.statics, BACKENDS):
+        raise ConfigError(f"{where}: statics {s.statics!r} is not a statics backend; use one "
+                          f"of {', '.join('!' + b.__name__ for b in BACKENDS)}.")
+    if isinstance(s.statics, FastSqp):
+        check_positive(f"{where}: statics !FastSqp", **dataclasses.asdict(s.statics))
     tools = s.tool_specs()
     names = [t.name for t in tools]
     unknown = [a for a in p.actuated_tools if a not in names]
@@ -213,12 +222,6 @@ def derived_steps(scenario: Scenario, tools: list[ToolSpec], tolerance_m: float)
 
 def build_statics(scenario: Scenario, anatomy, tools: Optional[list[ToolSpec]] = None):
     """The telescoping statics of the scenario's tools from the anatomy's start pose."""
-    from drake_cath.statics.telescoping import TelescopingStatics
     tools = tools if tools is not None else scenario.tool_specs()
-    solver = scenario.statics.solver
-    try:
-        return TelescopingStatics(tools, scenario.segment_length_m, anatomy.p_WB, anatomy.R_WB,
-                                  anatomy.lumen, solver=solver)
-    except ValueError as e:
-        raise ConfigError(f"{scenario.path}: statics.solver '{solver}' is not available here "
-                          f"({e}); use snopt or ipopt.") from None
+    return TelescopingStatics(tools, scenario.segment_length_m, anatomy.p_WB, anatomy.R_WB,
+                              anatomy.lumen, solver=scenario.statics)

@@ -28,10 +28,12 @@ import time
 
 import numpy as np
 
+from drake_cath.anatomy.anatomy import load_anatomy
 from drake_cath.core.errors import DrakeCathError
+from drake_cath.core.paths import ANATOMY_DIR
+from drake_cath.core.tools import load_tool
 from drake_cath.statics.telescoping import TelescopingStatics
 from drake_cath.statics.validation import torus_tube_case
-from drake_cath.core.paths import ANATOMY_DIR
 
 SEGMENT_COUNTS = (40, 80)
 INSERTION_WINDOW = 10
@@ -47,8 +49,6 @@ def torus_case(solver: str):
 
 
 def arch_case(solver: str):
-    from drake_cath.anatomy.anatomy import load_anatomy
-    from drake_cath.core.tools import load_tool
     anatomy = load_anatomy(DEFAULT_ARCH)
     statics = TelescopingStatics([load_tool(GUIDEWIRE)], 1.25e-3, anatomy.p_WB, anatomy.R_WB,
                                  anatomy.lumen, solver=solver)

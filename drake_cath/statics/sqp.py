@@ -1,17 +1,17 @@
-"""The fast path of the statics: SQP with the exact Lagrangian Hessian on the same problem
-as TelescopingStatics.build_program (same ChainProblem, same scaled cost, same lumen
-constraint (d(p_k) - r_k)/l ≥ 0), to the same optimum.
+"""The fast statics backend (FastSqp): SQP with the exact Lagrangian Hessian on the same problem
+as program.build_program (same ChainProblem, same scaled cost, same lumen constraint
+(d(p_k) - r_k)/l ≥ 0), to the same optimum.
 
 Each iteration at γ with wall multipliers λ (cost scaled by 1/max Q, as the program is):
 
     ∇²L = scale·diag(Q) + ∇²_γ Σ_k w_k·p_k  -  Σ_k (λ_k/l) J_kᵀ ∇²d(p_k) J_k,
     w_k = -scale·F_k - λ_k ∇d(p_k)/l
 
-(the chain-kinematics curvature by the O(M²) suffix-sum recursion of fast_kernels; without
+(the chain-kinematics curvature by the O(M²) suffix-sum recursion of kernels.py; without
 it Gauss-Newton stalls, because the wall forces are large). The QP
 min ½pᵀHp + gᵀp s.t. A p + c ≥ 0 is solved in its dual, min ½λᵀ(A H⁻¹Aᵀ)λ - (A H⁻¹g - c)ᵀλ
 over λ ≥ 0: one Cholesky H = LLᵀ and a primal active-set method on the bounds, warm-started
-from the previous multipliers, that forms Y = L⁻¹Aᵀ only for its working set (fast_qp). An
+from the previous multipliers, that forms Y = L⁻¹Aᵀ only for its working set (qp.py). An
 ℓ1 merit line search with a second-order correction globalises it. Where H is indefinite,
 ρ A_aᵀA_a on the active walls (or, failing that, flipped negative eigenvalues) makes it
 definite; see SqpSolver._factor. Every solve starts where SNOPT's does, from the previous
@@ -19,12 +19,12 @@ shape (statics.initial_guess): a secant predictor from the last two shapes saved
 iteration per insertion step, but where the wire leaves the catheter beside the LSA it led
 the SQP to another equilibrium than SNOPT's from the same warm start (11 mm apart on the
 default arch's plan), and the plans must replay with the reference solver. The chain,
-Jacobians, Hessian, QP and the anatomy's smooth field (fast_field.CompiledSmoothLumen) run
+Jacobians, Hessian, QP and the anatomy's smooth field (compiled_field.CompiledSmoothLumen) run
 compiled, BLAS single-threaded.
 
 A failed fast solve (iteration limit, line-search or QP breakdown) falls back to SNOPT on the
-MathematicalProgram; the result says so ("fast->snopt"). A base outside the lumen by more
-than a segment length is refused outright: no shape can satisfy the wall there.
+MathematicalProgram (program.py); the result says so ("fast->snopt"). A base outside the
+lumen by more than a segment length is refused outright: no shape can satisfy the wall there.
 """
 
 import contextlib
@@ -32,15 +32,19 @@ import dataclasses
 import math
 import time
 import types
-from typing import Optional
+from typing import ClassVar, Optional
 
 import numpy as np
 from pydrake.solvers import SnoptSolver
-from scipy.linalg.lapack import dpotrf, dsyevr, dtrtrs
+from scipy.linalg.lapack import dpotrf, dtrtrs
+from threadpoolctl import ThreadpoolController
 
+from drake_cath.anatomy.compiled_field import CompiledSmoothLumen
+from drake_cath.core.units import MM
 from drake_cath.statics import kernels as fk
 from drake_cath.statics import qp as fast_qp
-from drake_cath.anatomy.compiled_field import CompiledSmoothLumen
+from drake_cath.statics.problem import ChainProblem, StaticsResult
+from drake_cath.statics.program import build_program, snopt_options, status_text
 
 ARMIJO = 1e-4
 # Merit changes below this (relative) are rounding: at the solution a tiny step must not be
@@ -49,7 +53,10 @@ MERIT_ROUNDING = 1e-14
 
 
 @dataclasses.dataclass
-class FastOptions:
+class FastSqp:
+    """The fast backend and its options (settable in a scenario: `statics: !FastSqp {...}`)."""
+    name: ClassVar[str] = "fast"
+
     max_iterations: int = 200
     step_tolerance_rad: float = 1e-9  # a full step this small ends the iteration
     # ... and so does one whose successor, at the observed quadratic rate, would be this
@@ -67,6 +74,23 @@ class FastOptions:
     qp_iterations: int = 400
     fallback_major_iterations: int = 300
     qp_tolerance: float = 1e-13  # linearised clearance, in segment lengths
+
+    def prepare(self, statics) -> None:
+        _load_kernels(statics, self)
+
+    def solve(self, statics, problem: ChainProblem, warm_start,
+              start_time: float) -> StaticsResult:
+        """SQP on the statics problem; SNOPT on the MathematicalProgram if it fails."""
+        return _solve(statics, problem, warm_start, start_time, self)
+
+    def checked_chain(self, statics, x: np.ndarray):
+        """The compiled equivalents of program.exact_chain: kernels.chain_poses (which follows
+        ChainState's formulas rather than the solver's kernel) and the compiled field
+        (checked against the lumen's own on probes): the same numbers to ~1e-15, ~20x
+        cheaper."""
+        p_W, R_W = fk.chain_poses(np.ascontiguousarray(x.reshape(-1, 3)), statics.l,
+                                  statics.p_WB, np.ascontiguousarray(statics.R_WB))
+        return p_W, R_W, CompiledSmoothLumen.wrap(statics.lumen)
 
 
 @dataclasses.dataclass
@@ -89,7 +113,6 @@ def _single_threaded_blas():
     a cold insertion) set it once."""
     global _CONTROLLER, _BLAS_LIMIT_DEPTH
     if _CONTROLLER is None:
-        from threadpoolctl import ThreadpoolController
         _CONTROLLER = ThreadpoolController()
     limit = (_CONTROLLER.limit(limits=1, user_api="blas") if _BLAS_LIMIT_DEPTH == 0 else
              contextlib.nullcontext())
@@ -135,10 +158,10 @@ class _Point:
 class SqpSolver:
     """SQP for one ChainProblem of a TelescopingStatics."""
 
-    def __init__(self, statics, problem, options: Optional[FastOptions] = None):
+    def __init__(self, statics, problem: ChainProblem, options: Optional[FastSqp] = None):
         self.statics = statics
         self.problem = problem
-        self.options = options or FastOptions()
+        self.options = options or FastSqp()
         self.l = statics.l
         self.p_WB, self.R_WB = statics.p_WB, statics.R_WB
         self.lumen = CompiledSmoothLumen.wrap(statics.lumen)
@@ -205,7 +228,7 @@ class SqpSolver:
         # field, a tip about to snap over): flip the negative eigenvalues, which keeps the
         # Newton step in every other direction (a diagonal shift would shrink it).
         self._rho, self._flipped = 0.0, True
-        modified, shift = _flip_negative_eigenvalues(Hm)
+        modified, shift = fast_qp.flip_negative_eigenvalues(Hm)
         L, info = dpotrf(np.asfortranarray(0.5 * (modified + modified.T)), lower=1, clean=0,
                          overwrite_a=1)
         if info == 0:
@@ -310,33 +333,7 @@ class SqpSolver:
         return out if out.finite else None
 
 
-def _flip_negative_eigenvalues(H):
-    """(V max(|Λ|, floor) Vᵀ, min(λ_min, -floor)) for H = V Λ Vᵀ, floor = 1e-8 max(1, |λ|_max):
-    H plus the change on the eigenvalues below floor, the only ones it makes. Those come
-    from dsyevr on the eigenvalues at most a bound on floor (1e-8 of the largest row sum):
-    the few below the wall's negative curvature, for about half the cost of every
-    eigenpair (numpy.linalg.eigh), and the same matrix to rounding. floor itself matters
-    only if one of them lies within the bound of 0; λ_max is then computed too."""
-    n = len(H)
-    bound = 1e-8 * max(1.0, float(np.max(np.sum(np.abs(H), axis=1))))
-    values, vectors, m, _, info = dsyevr(H, compute_v=1, range="V", lower=1, vl=-np.inf,
-                                         vu=bound)
-    if info != 0 or m == 0:  # nothing below the bound (H is definite but ill-conditioned)
-        values, vectors = np.linalg.eigh(H)
-        floor = 1e-8 * max(1.0, float(np.max(np.abs(values))))
-        return ((vectors * np.maximum(np.abs(values), floor)) @ vectors.T,
-                min(float(values[0]), -floor))
-    values, vectors = values[:m], vectors[:, :m]
-    largest = -float(values[0])
-    if np.any(np.abs(values) < bound):
-        top = dsyevr(H, compute_v=0, range="I", lower=1, il=n, iu=n)
-        largest = max(largest, abs(float(top[0][0])))
-    floor = 1e-8 * max(1.0, largest)
-    gain = np.maximum(np.abs(values), floor) - values
-    return H + (vectors * gain) @ vectors.T, min(float(values[0]), -floor)
-
-
-# ---- the entry point used by TelescopingStatics(solver="fast") -----------------------------
+# ---- the backend: FastSqp.prepare and FastSqp.solve ----------------------------------------
 
 def warm_multipliers(statics, problem, warm_start) -> Optional[np.ndarray]:
     """Scaled wall multipliers from a previous result's contact forces. After an insertion
@@ -360,12 +357,12 @@ def warm_multipliers(statics, problem, warm_start) -> Optional[np.ndarray]:
 _KERNELS_LOADED = False
 
 
-def load_kernels(statics) -> None:
+def _load_kernels(statics, backend: FastSqp) -> None:
     """Loads the compiled kernels from numba's on-disk cache (compiling them the first time)
     and checks the compiled field against the lumen's own (CompiledSmoothLumen.wrap), by one
-    SQP solve and check of one segment: a one-time cost per process (~0.5 s) that
-    TelescopingStatics(solver="fast") pays when it is built rather than the first solve of
-    a plan."""
+    SQP solve and check of one segment: a one-time cost per process (~0.5 s) that a
+    TelescopingStatics with this backend pays when it is built rather than the first solve
+    of a plan."""
     global _KERNELS_LOADED
     CompiledSmoothLumen.wrap(statics.lumen)
     if _KERNELS_LOADED:
@@ -374,8 +371,8 @@ def load_kernels(statics) -> None:
     problem = statics.problem([1] * n, [0.0] * n)
     try:
         with _single_threaded_blas():
-            out = SqpSolver(statics, problem).solve(problem.gamma_rest.ravel())
-        statics.make_result(problem, out.x, out.success, "", 0.0, solver="fast")
+            out = SqpSolver(statics, problem, backend).solve(problem.gamma_rest.ravel())
+        statics.make_result(problem, out.x, out.success, "", 0.0)
     except (FloatingPointError, np.linalg.LinAlgError, ValueError):
         pass  # loading, not solving, is the point
     fk.symmetric_from_upper(np.eye(3))
@@ -388,64 +385,56 @@ def _refusal(statics, problem) -> Optional[str]:
     d, _ = CompiledSmoothLumen.wrap(statics.lumen).signed_distance(statics.p_WB[None, :])
     clearance = float(d[0]) - problem.node_radius[0]
     if clearance < -statics.l:
-        return (f"refused: the tool base is {-clearance * 1e3:.3g} mm outside the lumen, so no "
+        return (f"refused: the tool base is {-clearance / MM:.3g} mm outside the lumen, so no "
                 f"node can reach it; move the start point (p_WB) inside the vessel")
     return None
 
 
-def solve_fast(statics, problem, warm_start, start_time: float,
-               options: Optional[FastOptions] = None):
-    """SQP on the statics problem; SNOPT on the MathematicalProgram if it fails."""
-    from drake_cath.statics.telescoping import _status_text
+def _solve(statics, problem, warm_start, start_time: float, backend: FastSqp):
     guess = statics.initial_guess(problem, warm_start).ravel()
     refusal = _refusal(statics, problem)
     if refusal is not None:
         return statics.make_result(problem, guess, False, refusal,
-                                   time.perf_counter() - start_time, solver="fast")
+                                   time.perf_counter() - start_time)
     if warm_start is None:
         with _single_threaded_blas():
-            inserted = _solve_cold_by_insertion(statics, problem, start_time, options)
+            inserted = _solve_cold_by_insertion(statics, problem, start_time, backend)
         if inserted is not None:
             return inserted
-    out = _run_sqp(statics, problem, guess, warm_start, options)
+    out = _run_sqp(statics, problem, guess, warm_start, backend)
     if out.success:
         result = statics.make_result(problem, out.x, True, f"fast: {out.status}",
-                                     time.perf_counter() - start_time, solver="fast")
+                                     time.perf_counter() - start_time)
         if result.success:
             _attach_forces(statics, problem, result, out.multipliers)
             return result
         reason = result.status
     else:
         reason = out.status
-    prog, gamma = statics.build_program(problem)
-    snopt = statics._solver.Solve(prog, guess, _fallback_options(statics, options))
+    program = build_program(statics, problem)
+    snopt = SnoptSolver().Solve(program.prog, guess, _fallback_options(backend))
     result = statics.make_result(
-        problem, snopt.GetSolution(gamma), snopt.is_success(),
-        f"fast failed ({reason}); snopt: {_status_text(snopt)}",
+        problem, snopt.GetSolution(program.gamma), snopt.is_success(),
+        f"fast failed ({reason}); snopt: {status_text(snopt)}",
         time.perf_counter() - start_time, solver="fast->snopt")
-    if result.success and statics.has_walls:
-        try:
-            binding = next(b for b in prog.GetAllConstraints()
-                           if b.evaluator().get_description() == "lumen")
-            _attach_forces(statics, problem, result,
-                           np.maximum(snopt.GetDualSolution(binding), 0.0))
-        except (StopIteration, RuntimeError):
-            pass
+    if result.success and program.lumen is not None:
+        _attach_forces(statics, problem, result,
+                       np.maximum(snopt.GetDualSolution(program.lumen), 0.0))
     return result
 
 
-def _run_sqp(statics, problem, guess, warm_start, options) -> FastOutcome:
+def _run_sqp(statics, problem, guess, warm_start, backend: FastSqp) -> FastOutcome:
     """The SQP from `guess`, with the warm start's multipliers; a numerical breakdown is a
     failed outcome that says why."""
     try:
         with _single_threaded_blas():
-            return SqpSolver(statics, problem, options).solve(
+            return SqpSolver(statics, problem, backend).solve(
                 guess, warm_multipliers(statics, problem, warm_start))
     except (FloatingPointError, np.linalg.LinAlgError, ValueError) as e:
         return FastOutcome(guess, np.zeros(problem.num_segments), False, str(e), 0)
 
 
-def _solve_cold_by_insertion(statics, problem, start_time, options):
+def _solve_cold_by_insertion(statics, problem, start_time, backend: FastSqp):
     """A cold solve whose rest shape crosses the wall, as an operator would make it: from the
     deepest insertion at which the rest shape still lies inside the lumen, insert the tools
     one segment per step, each step warm-started from the last (the quasi-static insertion).
@@ -473,12 +462,11 @@ def _solve_cold_by_insertion(statics, problem, start_time, options):
     result = None
     for retraction in range(start, -1, -1):
         # The steps on the way are bare SQP solves (checked only by its own feasibility,
-        # ~1e-12 m); the last, and any the SQP cannot make, go through solve_fast.
-        step = _bare_step(statics, problems[retraction], result, options) if retraction \
+        # ~1e-12 m); the last, and any the SQP cannot make, are full solves (with fallback).
+        step = _bare_step(statics, problems[retraction], result, backend) if retraction \
             else None
         if step is None:
-            step = solve_fast(statics, problems[retraction], result, time.perf_counter(),
-                              options)
+            step = _solve(statics, problems[retraction], result, time.perf_counter(), backend)
             if not step.success:
                 return None
         result = step
@@ -487,11 +475,11 @@ def _solve_cold_by_insertion(statics, problem, start_time, options):
     return result
 
 
-def _bare_step(statics, problem, warm_start, options):
-    """One SQP solve as a warm start for the next (what solve_fast keeps of a result), or
-    None if the SQP fails."""
+def _bare_step(statics, problem, warm_start, backend: FastSqp):
+    """One SQP solve as a warm start for the next (what _solve keeps of a result), or None if
+    the SQP fails."""
     out = _run_sqp(statics, problem, statics.initial_guess(problem, warm_start).ravel(),
-                   warm_start, options)
+                   warm_start, backend)
     if not out.success:
         return None
     step = types.SimpleNamespace(segments=problem.segments,
@@ -501,13 +489,13 @@ def _bare_step(statics, problem, warm_start, options):
     return step
 
 
-def _fallback_options(statics, options: Optional[FastOptions]):
+def _fallback_options(backend: FastSqp):
     # A step the SQP could not take is usually a jump between equilibria; capping SNOPT's
     # major iterations bounds its cost (unbounded, one such solve took > 10 min at M ~ 100).
-    solver_options = statics.solver_options()
-    limit = (options or FastOptions()).fallback_major_iterations
-    solver_options.SetOption(SnoptSolver.id(), "Major iterations limit", limit)
-    return solver_options
+    options = snopt_options()
+    options.SetOption(SnoptSolver.id(), "Major iterations limit",
+                      backend.fallback_major_iterations)
+    return options
 
 
 def _attach_forces(statics, problem, result, lam):

@@ -1,4 +1,4 @@
-"""Constrained equilibrium of N telescoping pre-bent tools as a Drake MathematicalProgram.
+"""The model of N telescoping pre-bent tools and their constrained equilibrium:
 
     min_γ  U(γ) = Σ_s Σ_{j on s} ½ (γ_s - γ̄_js)ᵀ K_js (γ_s - γ̄_js)  -  Σ_k m_k g·p_k  -  F·p_tip
     s.t.   d(p_k) ≥ r_k   for every node k ≥ 1 (inside the lumen)
@@ -12,86 +12,49 @@ same shape as rotating the base, and it assumes overlapping tools twist together
 
 Masses are lumped at nodes (half a segment each side): with the exact chord this converges
 at second order to the elastica.
+
+TelescopingStatics is the model (problem, energy, wall clearance, warm starts, the
+quasi-static move and the solver-independent check of a result); a backend solves each
+configuration: program.Snopt / program.Ipopt on the MathematicalProgram, or sqp.FastSqp.
 """
 
-import dataclasses
 import time
-from typing import Optional, Sequence
+from typing import Optional, Sequence, Union
 
 import numpy as np
-from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
-from pydrake.solvers import (IpoptSolver, MathematicalProgram, SnoptSolver, SolverOptions)
 
 from drake_cath.core.kinematics import ChainState, rotation_about_z
 from drake_cath.core.lumen import FreeSpace, Lumen
 from drake_cath.core.tools import ToolSpec, segment_properties
+from drake_cath.statics.problem import (CONTACT_TOLERANCE_M, FEASIBILITY_TOLERANCE_M,
+                                        ChainProblem, StaticsResult)
+from drake_cath.statics.program import Ipopt, Snopt
+from drake_cath.statics.sqp import FastSqp
 
-# A node within this distance of its wall limit counts as touching it.
-CONTACT_TOLERANCE_M = 1e-6
-# A solve whose worst wall violation exceeds this is a failure (tighter than any check).
-FEASIBILITY_TOLERANCE_M = 1e-8
 # The largest rotation of a tool between two solves of one quasi-static move (see `move`).
 MAX_SUBSTEP_ROTATION_RAD = np.radians(10.0)
 
-
-@dataclasses.dataclass
-class StaticsResult:
-    success: bool
-    status: str
-    solver: str
-    segments: list[int]
-    rotations_rad: list[float]
-    energy_J: float
-    max_violation_m: float
-    solve_time_s: float
-    gamma: Optional[np.ndarray] = None  # (M_max, 3), None when the solve failed
-    p_W: Optional[np.ndarray] = None  # (M_max+1, 3)
-    R_W: Optional[np.ndarray] = None  # (M_max+1, 3, 3)
-    contact_nodes: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, int))
-    # The solver's last iterate, kept for diagnosis even when the solve failed.
-    last_iterate: Optional[np.ndarray] = None
-    # Wall contact force per node 1..M (N; the lumen multipliers) and the nodes where it is
-    # positive: the fast path fills them and warm-starts from them.
-    multipliers: Optional[np.ndarray] = None
-    active_set: Optional[np.ndarray] = None
-
-    @property
-    def p_tip_W(self) -> Optional[np.ndarray]:
-        return None if self.p_W is None else self.p_W[self.segments[0]]
-
-    @property
-    def R_tip_W(self) -> Optional[np.ndarray]:
-        return None if self.R_W is None else self.R_W[self.segments[0]]
-
-    def tool_nodes(self, j: int) -> np.ndarray:
-        """Node positions of tool j (node 0 at the base)."""
-        return self.p_W[: self.segments[j] + 1]
+# The statics backends, as a scenario chooses them (`statics: !FastSqp {...}`).
+Backend = Union[Snopt, Ipopt, FastSqp]
+BACKENDS = (Snopt, Ipopt, FastSqp)
 
 
-@dataclasses.dataclass
-class ChainProblem:
-    """Everything about one (segments, rotations) configuration that does not depend on γ."""
-    segments: list[int]
-    rotations_rad: list[float]
-    Q: np.ndarray  # (3M,) diagonal of the energy Hessian
-    gamma_rest: np.ndarray  # (M, 3): the minimiser of the elastic energy alone
-    elastic_offset: float  # energy at gamma_rest of the quadratic part
-    node_force_W: np.ndarray  # (M+1, 3) constant force on each node (gravity + tip load)
-    node_radius: np.ndarray  # (M+1,) wall clearance each node needs
-
-    @property
-    def num_segments(self) -> int:
-        return len(self.gamma_rest)
+def backend_named(name: str) -> Backend:
+    """The default-constructed backend of that name (snopt | ipopt | fast)."""
+    for backend in BACKENDS:
+        if backend.name == name:
+            return backend()
+    raise ValueError(f"solver must be 'snopt', 'ipopt' or 'fast', got {name!r}")
 
 
 class TelescopingStatics:
-    """Equilibrium of telescoping tools from a fixed introducer at (p_WB, R_WB)."""
+    """Equilibrium of telescoping tools from a fixed introducer at (p_WB, R_WB), solved by
+    `solver`: a backend (Snopt(), Ipopt(), FastSqp(...)) or its name (backend_named)."""
 
     def __init__(self, tools: Sequence[ToolSpec], segment_length_m: float, p_WB, R_WB,
                  lumen: Optional[Lumen] = None, gravity_W=(0.0, 0.0, -9.81),
-                 solver: str = "snopt"):
-        if solver not in ("snopt", "ipopt", "fast"):
-            raise ValueError(f"solver must be 'snopt', 'ipopt' or 'fast', got {solver!r}")
+                 solver: Union[Backend, str] = "snopt"):
+        self.backend = backend_named(solver) if isinstance(solver, str) else solver
         self.tools = list(tools)
         self.l = float(segment_length_m)
         self.p_WB = np.asarray(p_WB, float)
@@ -99,13 +62,12 @@ class TelescopingStatics:
         self.lumen = lumen if lumen is not None else FreeSpace()
         self.has_walls = not isinstance(self.lumen, FreeSpace)
         self.gravity_W = np.asarray(gravity_W, float)
-        self.solver_name = solver
         self._properties: dict = {}  # (id(tool), M, l) -> (tool, K, γ̄): _segment_properties
-        # "fast" is drake_cath.statics.sqp, with SNOPT as its fallback.
-        self._solver = IpoptSolver() if solver == "ipopt" else SnoptSolver()
-        if solver == "fast":
-            from drake_cath.statics.sqp import load_kernels
-            load_kernels(self)
+        self.backend.prepare(self)
+
+    @property
+    def solver_name(self) -> str:
+        return self.backend.name
 
     # ---- the model ---------------------------------------------------------------------
 
@@ -183,54 +145,7 @@ class TelescopingStatics:
         extension = np.repeat(previous[-1:], M - len(previous), axis=0)
         return np.vstack([previous, extension])
 
-    # ---- the MathematicalProgram -------------------------------------------------------
-
-    def build_program(self, problem: ChainProblem):
-        """The MathematicalProgram of one configuration; returns (prog, gamma variables)."""
-        M = problem.num_segments
-        prog = MathematicalProgram()
-        gamma = prog.NewContinuousVariables(3 * M, "gamma")
-        # Costs are scaled to O(γ²) for the solver; energies are reported unscaled.
-        scale = 1.0 / np.max(problem.Q)
-        b = -problem.Q * problem.gamma_rest.ravel()
-        c = 0.5 * np.sum(problem.Q * problem.gamma_rest.ravel() ** 2)
-        prog.AddQuadraticCost(np.diag(problem.Q * scale), b * scale, c * scale, gamma,
-                              is_convex=True)
-        cache = _ChainCache(self)
-        if np.any(problem.node_force_W):
-            def potential(x):
-                chain, value, jac = cache.get(x)
-                energy = -np.sum(problem.node_force_W * chain.p_W)
-                grad = -np.einsum("ki,kij->j", problem.node_force_W, chain.flat_jacobian())
-                return _wrap(x, value, jac, np.array([energy * scale]), grad[None, :] * scale)[0]
-            prog.AddCost(potential, gamma)
-        if self.has_walls:
-            inv_l = 1.0 / self.l
-
-            def clearance(x):
-                chain, value, jac = cache.get(x)
-                g, dg = self.wall_clearance(problem, chain)
-                return _wrap(x, value, jac, g * inv_l, dg * inv_l)
-            prog.AddConstraint(clearance, np.zeros(M), np.full(M, np.inf), gamma,
-                               description="lumen")
-        return prog, gamma
-
-    def solver_options(self) -> SolverOptions:
-        options = SolverOptions()
-        if self.solver_name in ("snopt", "fast"):
-            sid = SnoptSolver.id()
-            options.SetOption(sid, "Major optimality tolerance", 1e-8)
-            options.SetOption(sid, "Major feasibility tolerance", 1e-10)
-            options.SetOption(sid, "Minor feasibility tolerance", 1e-10)
-            options.SetOption(sid, "Major iterations limit", 3000)
-            options.SetOption(sid, "Iterations limit", 100000)
-        else:
-            iid = IpoptSolver.id()
-            options.SetOption(iid, "tol", 1e-9)
-            options.SetOption(iid, "mu_strategy", "adaptive")
-            options.SetOption(iid, "max_iter", 3000)
-            options.SetOption(iid, "print_level", 0)
-        return options
+    # ---- solving ------------------------------------------------------------------------
 
     def move(self, previous: Optional[StaticsResult], segments: Sequence[int],
              rotations_rad: Sequence[float]) -> StaticsResult:
@@ -265,21 +180,14 @@ class TelescopingStatics:
               warm_start=None, tip_force_W=None) -> StaticsResult:
         start = time.perf_counter()
         problem = self.problem(segments, rotations_rad, tip_force_W)
-        if self.solver_name == "fast":
-            from drake_cath.statics.sqp import solve_fast
-            return solve_fast(self, problem, warm_start, start)
-        prog, gamma = self.build_program(problem)
-        guess = self.initial_guess(problem, warm_start).ravel()
-        result = self._solver.Solve(prog, guess, self.solver_options())
-        x = result.GetSolution(gamma)
-        return self.make_result(problem, x, result.is_success(),
-                                _status_text(result), time.perf_counter() - start)
+        return self.backend.solve(self, problem, warm_start, start)
 
     def make_result(self, problem: ChainProblem, x, solver_success: bool, status: str,
                     solve_time_s: float, solver: Optional[str] = None) -> StaticsResult:
-        """Checks a candidate equilibrium independently of the solver and packages it."""
+        """Checks a candidate equilibrium independently of the solver (the chain and field
+        re-evaluated from γ alone: backend.checked_chain) and packages it."""
         x = np.asarray(x, float)
-        p_W, R_W, lumen = self._check_chain(x)
+        p_W, R_W, lumen = self.backend.checked_chain(self, x)
         if self.has_walls:
             d, _ = lumen.signed_distance(p_W[1:])  # no Jacobian needed here
             clearance = d - problem.node_radius[1:]
@@ -301,60 +209,8 @@ class TelescopingStatics:
             out.contact_nodes = 1 + np.flatnonzero(clearance <= CONTACT_TOLERANCE_M)
         return out
 
-    def _check_chain(self, x):
-        """(p_W, R_W, lumen) for make_result, re-evaluated from γ alone: numpy ChainState
-        and the lumen's own field, or, for the fast solver, the compiled equivalents
-        (fast_kernels.chain_poses, which follows ChainState's formulas rather than the
-        solver's kernel, and the compiled field, checked against the lumen's on probes):
-        the same numbers to ~1e-15, ~20x cheaper."""
-        if self.solver_name == "fast":
-            from drake_cath.anatomy.compiled_field import CompiledSmoothLumen
-            from drake_cath.statics.kernels import chain_poses
-            p_W, R_W = chain_poses(np.ascontiguousarray(x.reshape(-1, 3)), self.l, self.p_WB,
-                                   np.ascontiguousarray(self.R_WB))
-            return p_W, R_W, CompiledSmoothLumen.wrap(self.lumen)
-        chain = self.chain(x)
-        return chain.p_W, chain.R_W, self.lumen
-
     def _energy_at(self, problem: ChainProblem, gamma, p_W) -> float:
         dg = np.ravel(gamma) - problem.gamma_rest.ravel()
         elastic = 0.5 * np.sum(problem.Q * dg * dg) + problem.elastic_offset
         return float(elastic - np.sum(problem.node_force_W * p_W))
 
-
-class _ChainCache:
-    """One chain evaluation per x, shared by the cost and the constraint."""
-
-    def __init__(self, statics: TelescopingStatics):
-        self.statics = statics
-        self.key = None
-        self.entry = None
-
-    def get(self, x):
-        if x.dtype == object:
-            value, jac = ExtractValue(x).ravel(), ExtractGradient(x)
-        else:
-            value, jac = np.asarray(x, float), None
-        key = value.tobytes()
-        if key != self.key:
-            self.key, self.entry = key, self.statics.chain(value)
-        return self.entry, value, jac
-
-
-def _wrap(x, value, jac, y, dy_dx):
-    """Returns y as floats, or as AutoDiff with the chain rule through x's own gradient."""
-    if jac is None:
-        return y
-    return InitializeAutoDiff(y, dy_dx @ jac).ravel()
-
-
-def _status_text(result) -> str:
-    text = result.get_solution_result().name
-    details = result.get_solver_details()
-    info = getattr(details, "info", None)
-    if info is not None:
-        text += f" (info {info})"
-    status = getattr(details, "status", None)
-    if status is not None and info is None:
-        text += f" (status {status})"
-    return text

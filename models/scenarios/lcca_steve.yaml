@@ -37,5 +37,5 @@ planner:
   # Planning). It adds SNOPT's replay time, not counted as planning time; `--verify-with
   # none` skips it for a quick look.
   verify_with: snopt
-statics:
-  solver: fast  # the SQP path (drake_cath.fast_statics); snopt and ipopt are the references
+# The SQP path (drake_cath.statics.sqp); !Snopt {} and !Ipopt {} are the references.
+statics: !FastSqp {}

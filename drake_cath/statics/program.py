@@ -1,0 +1,165 @@
+"""The statics of one configuration as a Drake MathematicalProgram, and the backends that solve
+it with SNOPT or IPOPT (the reference solvers; the fast SQP falls back to SNOPT here too).
+
+    min_γ  U(γ)/max Q   s.t.   (d(p_k) - r_k)/l ≥ 0   for every node k ≥ 1
+
+with U the energy of telescoping.py; costs are scaled to O(γ²) for the solvers and the
+clearance to segment lengths, and energies are reported unscaled (make_result).
+"""
+
+import dataclasses
+import time
+from typing import ClassVar, Optional
+
+import numpy as np
+from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.solvers import (Binding, Constraint, IpoptSolver, MathematicalProgram,
+                             MathematicalProgramResult, SnoptSolver, SolverOptions)
+
+from drake_cath.statics.problem import ChainProblem, StaticsResult
+
+
+@dataclasses.dataclass
+class ChainProgram:
+    prog: MathematicalProgram
+    gamma: np.ndarray  # the decision variables, γ flattened (3M,)
+    # The wall constraint (its duals are the scaled contact forces); None in free space.
+    lumen: Optional[Binding[Constraint]]
+
+
+def build_program(statics, problem: ChainProblem) -> ChainProgram:
+    """The MathematicalProgram of one configuration of `statics` (a TelescopingStatics)."""
+    M = problem.num_segments
+    prog = MathematicalProgram()
+    gamma = prog.NewContinuousVariables(3 * M, "gamma")
+    scale = 1.0 / np.max(problem.Q)
+    b = -problem.Q * problem.gamma_rest.ravel()
+    c = 0.5 * np.sum(problem.Q * problem.gamma_rest.ravel() ** 2)
+    prog.AddQuadraticCost(np.diag(problem.Q * scale), b * scale, c * scale, gamma,
+                          is_convex=True)
+    cache = _ChainCache(statics)
+    if np.any(problem.node_force_W):
+        def potential(x):
+            chain, value, jac = cache.get(x)
+            energy = -np.sum(problem.node_force_W * chain.p_W)
+            grad = -np.einsum("ki,kij->j", problem.node_force_W, chain.flat_jacobian())
+            return _wrap(x, value, jac, np.array([energy * scale]), grad[None, :] * scale)[0]
+        prog.AddCost(potential, gamma)
+    lumen = None
+    if statics.has_walls:
+        inv_l = 1.0 / statics.l
+
+        def clearance(x):
+            chain, value, jac = cache.get(x)
+            g, dg = statics.wall_clearance(problem, chain)
+            return _wrap(x, value, jac, g * inv_l, dg * inv_l)
+        lumen = prog.AddConstraint(clearance, np.zeros(M), np.full(M, np.inf), gamma,
+                                   description="lumen")
+    return ChainProgram(prog, gamma, lumen)
+
+
+def snopt_options() -> SolverOptions:
+    options = SolverOptions()
+    sid = SnoptSolver.id()
+    options.SetOption(sid, "Major optimality tolerance", 1e-8)
+    options.SetOption(sid, "Major feasibility tolerance", 1e-10)
+    options.SetOption(sid, "Minor feasibility tolerance", 1e-10)
+    options.SetOption(sid, "Major iterations limit", 3000)
+    options.SetOption(sid, "Iterations limit", 100000)
+    return options
+
+
+def ipopt_options() -> SolverOptions:
+    options = SolverOptions()
+    iid = IpoptSolver.id()
+    options.SetOption(iid, "tol", 1e-9)
+    options.SetOption(iid, "mu_strategy", "adaptive")
+    options.SetOption(iid, "max_iter", 3000)
+    options.SetOption(iid, "print_level", 0)
+    return options
+
+
+def status_text(result: MathematicalProgramResult) -> str:
+    text = result.get_solution_result().name
+    details = result.get_solver_details()
+    info = getattr(details, "info", None)
+    if info is not None:
+        text += f" (info {info})"
+    status = getattr(details, "status", None)
+    if status is not None and info is None:
+        text += f" (status {status})"
+    return text
+
+
+def exact_chain(statics, x: np.ndarray):
+    """(p_W, R_W, lumen) at γ = x from numpy's ChainState and the lumen's own field."""
+    chain = statics.chain(x)
+    return chain.p_W, chain.R_W, statics.lumen
+
+
+def _solve_program(statics, problem, warm_start, start_time, solver, options) -> StaticsResult:
+    program = build_program(statics, problem)
+    guess = statics.initial_guess(problem, warm_start).ravel()
+    result = solver.Solve(program.prog, guess, options)
+    return statics.make_result(problem, result.GetSolution(program.gamma), result.is_success(),
+                               status_text(result), time.perf_counter() - start_time)
+
+
+@dataclasses.dataclass
+class Snopt:
+    """SNOPT on the MathematicalProgram: the reference solver."""
+    name: ClassVar[str] = "snopt"
+
+    def prepare(self, statics) -> None:
+        pass
+
+    def solve(self, statics, problem: ChainProblem, warm_start,
+              start_time: float) -> StaticsResult:
+        return _solve_program(statics, problem, warm_start, start_time, SnoptSolver(),
+                              snopt_options())
+
+    def checked_chain(self, statics, x: np.ndarray):
+        return exact_chain(statics, x)
+
+
+@dataclasses.dataclass
+class Ipopt:
+    """IPOPT on the MathematicalProgram: the second reference, an interior-point method."""
+    name: ClassVar[str] = "ipopt"
+
+    def prepare(self, statics) -> None:
+        pass
+
+    def solve(self, statics, problem: ChainProblem, warm_start,
+              start_time: float) -> StaticsResult:
+        return _solve_program(statics, problem, warm_start, start_time, IpoptSolver(),
+                              ipopt_options())
+
+    def checked_chain(self, statics, x: np.ndarray):
+        return exact_chain(statics, x)
+
+
+class _ChainCache:
+    """One chain evaluation per x, shared by the cost and the constraint."""
+
+    def __init__(self, statics):
+        self.statics = statics
+        self.key = None
+        self.entry = None
+
+    def get(self, x):
+        if x.dtype == object:
+            value, jac = ExtractValue(x).ravel(), ExtractGradient(x)
+        else:
+            value, jac = np.asarray(x, float), None
+        key = value.tobytes()
+        if key != self.key:
+            self.key, self.entry = key, self.statics.chain(value)
+        return self.entry, value, jac
+
+
+def _wrap(x, value, jac, y, dy_dx):
+    """Returns y as floats, or as AutoDiff with the chain rule through x's own gradient."""
+    if jac is None:
+        return y
+    return InitializeAutoDiff(y, dy_dx @ jac).ravel()
