@@ -263,10 +263,17 @@ def test_a_failed_fast_iteration_falls_back_to_snopt():
     result = FastSqp(max_iterations=1).solve(fast, problem, None, time.perf_counter())
     assert result.solver == "fast->snopt" and result.status.startswith("fast failed")
     assert result.success
-    # The wall forces come from SNOPT's duals on the lumen constraint.
-    assert len(result.multipliers) == 30 and len(result.active_set) >= 1
     reference = snopt.solve([30], [theta])
     assert abs(result.energy_J - reference.energy_J) <= 1e-8 * abs(reference.energy_J)
+    # In contact, the fallback's wall forces are SNOPT's duals on the lumen constraint: the
+    # fast path's own forces at the same equilibrium.
+    contact = fast.solve([40], [theta])
+    fallback = FastSqp(max_iterations=1).solve(fast, fast.problem([40], [theta]),
+                                               0.99 * contact.gamma, time.perf_counter())
+    assert fallback.solver == "fast->snopt" and len(contact.active_set) >= 1
+    assert list(fallback.active_set) == list(contact.active_set)
+    assert np.allclose(fallback.multipliers, contact.multipliers, rtol=0,
+                       atol=1e-6 * np.max(contact.multipliers))
 
 
 def test_an_infeasible_problem_is_reported_not_returned_as_a_shape():

@@ -23,11 +23,13 @@ MM = 1e-3
 pytestmark = pytest.mark.skipif(not ARCH.is_file(), reason="default arch not generated yet")
 
 
-def _scenario(tmp_path, name="s", **fields) -> Path:
+def _scenario(tmp_path, name="s", statics=None, **fields) -> Path:
     lines = [f"name: {name}", f"anatomy: {ARCH}", "tools: [radifocus_glidewire_035]",
              "initial_insertion_mm: [12.5]"]
     planner = fields.pop("planner", {})
     lines += [f"{k}: {json.dumps(v)}" for k, v in fields.items()]
+    if statics is not None:
+        lines.append(f"statics: {statics}")  # a tagged backend, e.g. !FastSqp {}
     if planner:
         lines.append("planner:")
         lines += [f"  {k}: {json.dumps(v)}" for k, v in planner.items()]
@@ -80,7 +82,7 @@ def test_plan_reaches_writes_plan_and_replays_from_v0(tmp_path, straight_target_
 
 def test_a_fast_plan_replays_with_snopt_to_the_same_tips(tmp_path, straight_target_mm, capsys):
     path = _scenario(tmp_path, target_mm=straight_target_mm,
-                     planner={"mode": "guided", "max_explored": 15}, statics={"solver": "fast"})
+                     planner={"mode": "guided", "max_explored": 15}, statics="!FastSqp {}")
     out = tmp_path / "out"
     assert main(["plan", "--scenario", str(path), "--out", str(out), "--no-viz",
                  "--check-with", "snopt"]) == 0
@@ -95,7 +97,7 @@ def test_a_fast_plan_replays_with_snopt_to_the_same_tips(tmp_path, straight_targ
 
 def test_a_fast_plan_verified_by_snopt_records_the_agreement(tmp_path, straight_target_mm,
                                                             capsys):
-    path = _scenario(tmp_path, target_mm=straight_target_mm, statics={"solver": "fast"},
+    path = _scenario(tmp_path, target_mm=straight_target_mm, statics="!FastSqp {}",
                      planner={"mode": "guided", "max_explored": 15, "verify_with": "snopt"})
     out = tmp_path / "out"
     assert main(["plan", "--scenario", str(path), "--out", str(out), "--no-viz"]) == 0
@@ -159,15 +161,9 @@ def test_scenario_with_unknown_key_is_a_clear_error(tmp_path):
         load_scenario(path)
 
 
-def _scenario_with_statics(tmp_path, statics: str) -> Path:
-    path = _scenario(tmp_path)
-    path.write_text(path.read_text() + f"statics: {statics}\n")
-    return path
-
-
 def test_scenario_chooses_the_statics_backend_by_tag(tmp_path):
     assert load_scenario(_scenario(tmp_path)).statics == Snopt()
-    s = load_scenario(_scenario_with_statics(tmp_path, "!FastSqp {max_iterations: 50}"))
+    s = load_scenario(_scenario(tmp_path, statics="!FastSqp {max_iterations: 50}"))
     assert s.statics == FastSqp(max_iterations=50)
     # --solver names the backend: the scenario's own (with its options) or a default one.
     assert with_overrides(s, solver="fast").statics == FastSqp(max_iterations=50)
@@ -182,7 +178,7 @@ def test_scenario_chooses_the_statics_backend_by_tag(tmp_path):
     ("!FastSqp {max_iterations: 0}", "'max_iterations' must be positive"),
     ("{solver: fast}", "chosen by a tag")])
 def test_misspelt_statics_backend_is_a_clear_error(tmp_path, statics, message):
-    path = _scenario_with_statics(tmp_path, statics)
+    path = _scenario(tmp_path, statics=statics)
     with pytest.raises(ConfigError, match=message) as error:
         load_scenario(path)
     assert path.name in str(error.value)
