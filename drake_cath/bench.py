@@ -5,7 +5,6 @@ to that baseline. Suites live beside the code they measure and expose `run(args)
 """
 
 import argparse
-import importlib
 import json
 import os
 import platform
@@ -16,17 +15,16 @@ import numpy as np
 from threadpoolctl import threadpool_info
 
 import drake_cath
+from drake_cath.anatomy import bench as anatomy_bench
+from drake_cath.planning import bench as planning_bench
+from drake_cath.statics import bench as statics_bench
+from drake_cath.study import bench as study_bench
 
-SUITES = {
-    "statics": "drake_cath.statics.bench",
-    "sdf": "drake_cath.anatomy.bench",
-    "plan": "drake_cath.planning.bench",
-    "study": "drake_cath.study.bench",
-}
+SUITES = {"statics": statics_bench, "sdf": anatomy_bench, "plan": planning_bench,
+          "study": study_bench}
 
 
 def machine_info() -> dict:
-
     try:
         drake_version = version("drake")
     except Exception:  # noqa: BLE001 - informational only
@@ -65,16 +63,9 @@ def run(args: argparse.Namespace) -> int:
     chosen = args.suites or list(SUITES)
     report = {"machine": machine_info()}
     for name in chosen:
-        try:
-            module = importlib.import_module(SUITES[name])
-        except ModuleNotFoundError as e:
-            if e.name != SUITES[name]:
-                raise
-            report[name] = {"skipped": "not built yet"}
-            continue
         if not args.json:
             print(f"running {name} ...", file=sys.stderr)
-        report[name] = module.run(args)
+        report[name] = SUITES[name].run(args)
     if args.json:
         print(json.dumps(report, indent=1))
     else:

@@ -12,8 +12,8 @@ import pytest
 import trimesh
 
 from drake_cath.anatomy.anatomy import load_anatomy
+from drake_cath.core.units import MM
 
-MM = 1e-3
 YAML = Path(__file__).resolve().parents[1] / "models" / "anatomy" / "arch_type1.yaml"
 
 
@@ -70,8 +70,8 @@ def test_guidewire_inserted_60_mm_rests_on_the_arch_wall(arch):
     default arch from its start pose meets the outer wall of the arch: an equilibrium in
     contact whose exact-mesh penetration is <= 0.05 mm. SNOPT, the reference solver, takes
     the last step to the same shape."""
-    from drake_cath.statics.telescoping import TelescopingStatics
     from drake_cath.core.tools import load_tool
+    from drake_cath.statics.telescoping import TelescopingStatics
     wire = load_tool("radifocus_glidewire_035")
     l = 1.25 * MM
     fast, snopt = (TelescopingStatics([wire], l, arch.p_WB, arch.R_WB, arch.lumen, solver=s)
@@ -95,7 +95,11 @@ def test_fast_and_snopt_moves_agree_where_the_wire_leaves_the_catheter(arch):
     it leaves the catheter next to the LSA's mouth. Two equilibria are close there (a secant
     predictor once led the fast path to one 11 mm from SNOPT's); from the same warm starts
     both solvers must find the same shapes at every move."""
-    from drake_cath.planning.scenario import build_statics, load_scenario, with_overrides
+    from drake_cath.planning.scenario import (
+        build_statics,
+        load_scenario,
+        with_overrides,
+    )
     scenario = load_scenario(YAML.parents[1] / "scenarios" / "lcca_default.yaml")
     tools = scenario.tool_specs()
     m0 = scenario.initial_segments()[0]

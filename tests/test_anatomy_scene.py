@@ -12,8 +12,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 from drake_cath.anatomy.anatomy import load_anatomy
 from drake_cath.anatomy.scene import DrakeExactDistance, obj_text
-
-MM = 1e-3
+from drake_cath.core.units import MM
 
 
 @pytest.fixture

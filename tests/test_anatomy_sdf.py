@@ -11,8 +11,8 @@ from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_cath.anatomy import sdf
 from drake_cath.anatomy.anatomy import BAND_M, load_anatomy
+from drake_cath.core.units import MM
 
-MM = 1e-3
 RADIUS_MM, HEIGHT_MM, SECTIONS = 5.0, 60.0, 48
 APOTHEM_M = RADIUS_MM * math.cos(math.pi / SECTIONS) * MM
 # 1 mm off the axis toward the middle of a facet (trimesh puts a vertex at angle 0): the exact

@@ -7,10 +7,10 @@ import trimesh
 
 from drake_cath.anatomy.anatomy import load_anatomy
 from drake_cath.core.tools import load_tool
+from drake_cath.core.units import MM
 
 statics = pytest.importorskip("drake_cath.statics.telescoping")
 
-MM = 1e-3
 
 
 def test_guidewire_in_a_tilted_tube_touches_without_penetrating(tmp_path, monkeypatch):

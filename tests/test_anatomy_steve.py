@@ -11,8 +11,8 @@ from drake_cath import cli
 from drake_cath.anatomy import sdf
 from drake_cath.anatomy.anatomy import BAND_M, load_anatomy
 from drake_cath.anatomy.spec import load_anatomy_spec
+from drake_cath.core.units import MM
 
-MM = 1e-3
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "anatomy" / "stEVE_dualdevicenav"
 YAML = ROOT / "models" / "anatomy" / "stEVE_dualdevicenav.yaml"

@@ -10,6 +10,7 @@ import pytest
 from drake_cath.cli import main
 from drake_cath.core.errors import ConfigError
 from drake_cath.core.plan_file import read_plan
+from drake_cath.core.units import MM
 from drake_cath.planning.planner import replay_steps
 from drake_cath.planning.scenario import build_statics, load_scenario, with_overrides
 from drake_cath.statics.program import Snopt
@@ -17,7 +18,6 @@ from drake_cath.statics.sqp import FastSqp
 
 ROOT = Path(__file__).resolve().parents[1]
 ARCH = ROOT / "models" / "anatomy" / "arch_type1.yaml"
-MM = 1e-3
 
 pytestmark = pytest.mark.skipif(not ARCH.is_file(), reason="default arch not generated yet")
 
@@ -241,8 +241,8 @@ def test_guided_reaches_lcca_on_default_arch_without_entering_lsa(tmp_path):
 def test_a_tip_held_beside_the_target_is_reported_as_such():
     from drake_cath.anatomy.anatomy import load_anatomy
     from drake_cath.planning.cli import _beside_the_target
-    from drake_cath.planning.planner import Task
     from drake_cath.planning.plan_builder import best_tip_miss
+    from drake_cath.planning.planner import Task
     anatomy = load_anatomy(ARCH)
     task = Task.from_anatomy(anatomy)
     q, eps_mm = task.p_W_target, task.tolerance_m / MM
@@ -277,7 +277,11 @@ def test_the_smooth_field_reaches_as_far_as_the_tools(tmp_path):
     have. Its default reach (the bundled tools' 100 mm travel + 20 mm) covers a wire started
     12.5 mm in; one started 30 mm in reaches 130 mm, so its field goes to 130 + 20 mm."""
     from drake_cath.anatomy.anatomy import DEFAULT_REACH_M
-    from drake_cath.planning.setup import field_reach_m, load_scenario_anatomy, tools_reach_m
+    from drake_cath.planning.setup import (
+        field_reach_m,
+        load_scenario_anatomy,
+        tools_reach_m,
+    )
     assert DEFAULT_REACH_M == pytest.approx(120 * MM)
     for insertion_mm, tools_mm, field_mm in ((12.5, 112.5, 120.0), (30.0, 130.0, 150.0)):
         scenario = load_scenario(_scenario(tmp_path, name=f"s{insertion_mm:g}",

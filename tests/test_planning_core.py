@@ -7,15 +7,15 @@ import numpy as np
 import pytest
 
 from drake_cath.core.lumen import TorusLumen
+from drake_cath.core.tools import load_tool
+from drake_cath.core.units import MM
 from drake_cath.planning.geodesic import GeodesicField
 from drake_cath.planning.guided import GuidedSearch
-from drake_cath.planning.planner import (AvoidSphere, SearchSpace, Task, replay_steps)
+from drake_cath.planning.planner import AvoidSphere, SearchSpace, Task, replay_steps
 from drake_cath.planning.rrt import PaperRRT
 from drake_cath.planning.scenario import Scenario, derived_steps, tip_offset_m
 from drake_cath.statics.telescoping import TelescopingStatics
-from drake_cath.core.tools import load_tool
 
-MM = 1e-3
 BEND_RADIUS = 40 * MM
 LUMEN_RADIUS = 4 * MM
 L = 1.25 * MM

@@ -11,16 +11,16 @@ import numpy as np
 import pytest
 
 from drake_cath.anatomy.anatomy import load_anatomy
+from drake_cath.core.tools import load_tool
+from drake_cath.core.units import MM
 from drake_cath.statics.telescoping import TelescopingStatics
 from drake_cath.systems.scripted import scripted_plan
-from drake_cath.core.tools import load_tool
 from drake_cath.viz.figures import plot_plan
 from drake_cath.viz.replay import write_replay
 
 msgpack = pytest.importorskip("msgpack")
 
 ROOT = Path(__file__).resolve().parents[1]
-MM = 1e-3
 STEP_S = 0.25
 # The wire leads the catheter at every step, so it shows whichever frame of the animation
 # headless Chromium screenshots (with the wire inside the catheter at step 0 it once did not).

@@ -19,8 +19,8 @@ from drake_cath.anatomy.anatomy import load_anatomy
 from drake_cath.anatomy.scene import DrakeExactDistance
 from drake_cath.anatomy.spec import load_anatomy_spec
 from drake_cath.core.paths import REPO_DIR
+from drake_cath.core.units import MM
 
-MM = 1e-3
 ROOT = REPO_DIR
 ANATOMIES = {
     "arch_type1": ROOT / "models" / "anatomy" / "arch_type1.yaml",

@@ -22,8 +22,7 @@ from drake_cath.anatomy.anatomy import Anatomy, load_anatomy
 from drake_cath.anatomy.bench import wall_points
 from drake_cath.anatomy.centerlines import branch_radii, centerline_polylines
 from drake_cath.core.errors import DrakeCathError
-
-MM = 1e-3
+from drake_cath.core.units import MM
 
 
 def register(subparsers):

@@ -29,8 +29,8 @@ import numpy as np
 from scipy import ndimage
 
 from drake_cath.anatomy.compiled_field import tricubic
+from drake_cath.core.units import MM
 
-MM = 1e-3
 TARGET_ERROR_M = 0.05 * MM
 # The tensor spline misses oblique and crossing creases by up to ~1.2x its 1D error (measured
 # on the stEVE tree: 0.23 |Δn| h against 0.191 |Δn| h).

@@ -15,8 +15,8 @@ import numpy as np
 from drake_cath.core.config import REQUIRED, check_positive, load_typed
 from drake_cath.core.errors import ConfigError
 from drake_cath.core.paths import TOOLS_DIR
+from drake_cath.core.units import MM
 
-MM = 1e-3
 GRAVITY_M_S2 = 9.81
 
 

@@ -10,35 +10,22 @@ paper-mode run and a guided run are deterministic, so repeats only measure time.
 
 import statistics
 
-import numpy as np
 
 from drake_cath.core.paths import SCENARIOS_DIR
-from drake_cath.core.tools import load_tool
 from drake_cath.planning.run import plan_scenario
 from drake_cath.planning.scenario import load_scenario, with_overrides
 from drake_cath.planning.setup import load_scenario_anatomy
-from drake_cath.statics.telescoping import TelescopingStatics
 
 # The paper explored 100 configurations; the guided mode uses the scenario's budget.
 PAPER_BUDGET = 100
 SCENARIO = SCENARIOS_DIR / "lcca_default.yaml"
 
 
-def _fast_available() -> bool:
-
-    try:
-        TelescopingStatics([load_tool("radifocus_glidewire_035")], 1.25e-3, np.zeros(3),
-                           np.eye(3), solver="fast")
-    except ValueError:
-        return False
-    return True
-
-
 def run(args) -> dict:
     scenario = load_scenario(getattr(args, "scenario", None) or SCENARIO)
     fast_repeats = max(1, int(getattr(args, "repeats", 5) or 1))
     anatomy = load_scenario_anatomy(scenario)
-    solvers = ["snopt"] + (["fast"] if _fast_available() else [])
+    solvers = ["snopt", "fast"]
     cases = {}
     for solver in solvers:  # warm-up: compiled kernels, caches (geodesic field, SDF)
         plan_scenario(with_overrides(scenario, mode="guided", solver=solver, max_explored=2),
@@ -62,10 +49,7 @@ def run(args) -> dict:
     base = cases["paper_snopt"]["planning_s"]
     for name, row in cases.items():
         row["ratio"] = row["planning_s"] / base if base > 0 else float("nan")
-    if "guided_fast" in cases:
-        cases["guided_fast"]["ratio_to_guided_snopt"] = (
-            cases["guided_fast"]["planning_s"] / cases["guided_snopt"]["planning_s"])
+    cases["guided_fast"]["ratio_to_guided_snopt"] = (
+        cases["guided_fast"]["planning_s"] / cases["guided_snopt"]["planning_s"])
     out = {"scenario": scenario.name, "baseline": "paper_snopt", **cases}
-    if "fast" not in solvers:
-        out["fast"] = "skipped: solver 'fast' not available in TelescopingStatics yet"
     return out

@@ -3,7 +3,6 @@ target, and write DIR/plan.json, DIR/tree.json (the explored tree), DIR/replay.h
 and DIR/plan.png (the paper's Fig. 4 views). Exit 0 only when the goal was reached."""
 
 import argparse
-import logging
 import math
 import sys
 from pathlib import Path
@@ -66,15 +65,7 @@ def _progress():
                     TimeElapsedColumn(), console=Console(stderr=True), transient=False)
 
 
-def _library_logging(verbose: bool):
-    """Drake logs at INFO by default, e.g. "Meshcat listening for connections at http://..."
-    for the Meshcat that only records replay.html and that nobody opens: the command prints
-    its own progress and summary, and Drake's lines only with --verbose."""
-    logging.getLogger("drake").setLevel(logging.INFO if verbose else logging.WARNING)
-
-
 def run(args: argparse.Namespace) -> int:
-    _library_logging(args.verbose)
     scenario = with_overrides(
         load_scenario(args.scenario), mode=args.mode, seed=args.seed, solver=args.solver,
         max_explored=args.max_explored, time_budget_s=args.time_budget,

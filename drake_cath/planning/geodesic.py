@@ -25,7 +25,8 @@ from scipy import sparse
 from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
 
-MM = 1e-3
+from drake_cath.core.units import MM
+
 VOXELS_PER_FREE_RADIUS = 2.0
 SPACING_BOUNDS_M = (0.5 * MM, 2.0 * MM)
 COARSE_FACTOR = 4

@@ -32,8 +32,8 @@ from pydrake.math import RigidTransform, RotationMatrix
 from drake_cath.core.config import load_typed
 from drake_cath.core.errors import ConfigError
 from drake_cath.core.kinematics import unit
+from drake_cath.core.units import MM
 
-MM = 1e-3
 AXES = ("a_mm", "b_mm", "alpha_deg")
 AXIS_LABELS = {"a_mm": "lateral shift a (mm)", "b_mm": "axial shift b (mm)",
                "alpha_deg": "rotation α (deg)"}
