@@ -16,10 +16,10 @@ from drake_cath.anatomy.anatomy import load_anatomy
 from drake_cath.core.errors import PlanningError
 from drake_cath.core.tools import load_tool
 from drake_cath.core.units import MM
+from drake_cath.planning.plan_builder import scripted_plan
 from drake_cath.statics.telescoping import TelescopingStatics
 from drake_cath.systems.diagram import build_diagram
 from drake_cath.systems.plan_source import PlanSource, Schedule, plan_schedule
-from drake_cath.systems.scripted import scripted_plan
 from drake_cath.systems.statics_system import StaticsSystem
 
 ROOT = Path(__file__).resolve().parents[1]

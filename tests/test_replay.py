@@ -13,8 +13,8 @@ import pytest
 from drake_cath.anatomy.anatomy import load_anatomy
 from drake_cath.core.tools import load_tool
 from drake_cath.core.units import MM
+from drake_cath.planning.plan_builder import scripted_plan
 from drake_cath.statics.telescoping import TelescopingStatics
-from drake_cath.systems.scripted import scripted_plan
 from drake_cath.viz.figures import plot_plan
 from drake_cath.viz.replay import write_replay
 

@@ -134,3 +134,13 @@ def best_tip_miss(task: Task, p_tip_W: np.ndarray) -> Optional[dict]:
     return {"tip_wall_distance_mm": round(d_tip / MM, 6),
             "goal_wall_distance_mm": [round(low / MM, 6), round(high / MM, 6)],
             "beside_target": bool(near and not low <= d_tip <= high)}
+
+
+def scripted_plan(anatomy, statics, configurations) -> Plan:
+    """A plan of hand-written configurations [(segments per tool, rotations per tool in
+    degrees), ...], V(0) first, with no search: for replaying a chosen manoeuvre, and as a
+    small plan for tests and examples."""
+    return plan_from_controls(anatomy, statics, Task.from_anatomy(anatomy),
+                              [list(m) for m, _ in configurations],
+                              [[math.radians(t) for t in r] for _, r in configurations],
+                              mode="scripted")
