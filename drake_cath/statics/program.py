@@ -97,46 +97,47 @@ def exact_chain(statics, x: np.ndarray):
     return chain.p_W, chain.R_W, statics.lumen
 
 
-def _solve_program(statics, problem, warm_start, start_time, solver, options) -> StaticsResult:
-    program = build_program(statics, problem)
-    guess = statics.initial_guess(problem, warm_start).ravel()
-    result = solver.Solve(program.prog, guess, options)
-    return statics.make_result(problem, result.GetSolution(program.gamma), result.is_success(),
-                               status_text(result), time.perf_counter() - start_time)
+class _ProgramBackend:
+    """A Drake solver on the MathematicalProgram of each configuration."""
+
+    def prepare(self, statics) -> None:
+        pass
+
+    def solve(self, statics, problem: ChainProblem, warm_start,
+              start_time: float) -> StaticsResult:
+        program = build_program(statics, problem)
+        guess = statics.initial_guess(problem, warm_start).ravel()
+        result = self.solver().Solve(program.prog, guess, self.options())
+        return statics.make_result(problem, result.GetSolution(program.gamma),
+                                   result.is_success(), status_text(result),
+                                   time.perf_counter() - start_time)
+
+    def checked_chain(self, statics, x: np.ndarray):
+        return exact_chain(statics, x)
 
 
 @dataclasses.dataclass
-class Snopt:
+class Snopt(_ProgramBackend):
     """SNOPT on the MathematicalProgram: the reference solver."""
     name: ClassVar[str] = "snopt"
 
-    def prepare(self, statics) -> None:
-        pass
+    def solver(self):
+        return SnoptSolver()
 
-    def solve(self, statics, problem: ChainProblem, warm_start,
-              start_time: float) -> StaticsResult:
-        return _solve_program(statics, problem, warm_start, start_time, SnoptSolver(),
-                              snopt_options())
-
-    def checked_chain(self, statics, x: np.ndarray):
-        return exact_chain(statics, x)
+    def options(self) -> SolverOptions:
+        return snopt_options()
 
 
 @dataclasses.dataclass
-class Ipopt:
+class Ipopt(_ProgramBackend):
     """IPOPT on the MathematicalProgram: the second reference, an interior-point method."""
     name: ClassVar[str] = "ipopt"
 
-    def prepare(self, statics) -> None:
-        pass
+    def solver(self):
+        return IpoptSolver()
 
-    def solve(self, statics, problem: ChainProblem, warm_start,
-              start_time: float) -> StaticsResult:
-        return _solve_program(statics, problem, warm_start, start_time, IpoptSolver(),
-                              ipopt_options())
-
-    def checked_chain(self, statics, x: np.ndarray):
-        return exact_chain(statics, x)
+    def options(self) -> SolverOptions:
+        return ipopt_options()
 
 
 class _ChainCache:
