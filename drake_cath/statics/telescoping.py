@@ -3,7 +3,7 @@
     min_γ  U(γ) = Σ_s Σ_{j on s} ½ (γ_s - γ̄_js)ᵀ K_js (γ_s - γ̄_js)  -  Σ_k m_k g·p_k  -  F·p_tip
     s.t.   d(p_k) ≥ r_k   for every node k ≥ 1 (inside the lumen)
 
-Corrections to the paper (DESIGN.md): the rest curvature γ̄ enters the energy (eq. 2 lacks
+Corrections to the paper (docs/design.md): the rest curvature γ̄ enters the energy (eq. 2 lacks
 it); K = diag(EI, EI, GJ)/l with GJ = EI/(1+ν); gravity enters with a minus sign. The
 telescoping constraint (eq. 3) is eliminated: where tools overlap they share one centreline
 and so one γ per segment, and their energies add there. Tool j, rotated by θ_j at the base,

@@ -40,11 +40,7 @@ class ReplanRequest:
 
 def plan_schedule(plan: Plan) -> Schedule:
     """The plan's steps as SI configurations (δ = M·l, θ in rad) and planned tips (m)."""
-    l_m = plan.segment_length_mm * MM
-    rows = [[value for m, theta in zip(step.segments, step.rotation_deg)
-             for value in (m * l_m, math.radians(theta))] for step in plan.steps]
-    tips = np.array([step.tip_mm for step in plan.steps], float) * MM
-    return Schedule(np.array(rows, float), tips)
+    return Schedule(plan.configurations_m_rad(), plan.tips_m())
 
 
 class PlanSource(LeafSystem):
