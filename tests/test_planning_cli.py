@@ -175,7 +175,9 @@ def test_scenario_chooses_the_statics_backend_by_tag(tmp_path):
     ("!FastSQP {}", "tag value 'FastSQP'"),
     ("!FastSqp {max_iteration: 5}", "max_iteration"),
     ("!FastSqp {max_iterations: 0}", "'max_iterations' must be positive"),
-    ("{solver: fast}", "chosen by a tag")])
+    ("{solver: fast}", "chosen by a tag"),
+    ("!Snopt", r"not valid YAML at line \d+, column \d+: expected a mapping node.*!Snopt \{\}"),
+    ("[fast", r"not valid YAML at line \d+.*Fix the YAML syntax")])
 def test_misspelt_statics_backend_is_a_clear_error(tmp_path, statics, message):
     path = _scenario(tmp_path, statics=statics)
     with pytest.raises(ConfigError, match=message) as error:
@@ -204,13 +206,7 @@ def test_bundled_scenarios_load():
         assert all(d >= s.segment_length_mm for d in s.initial_insertion_mm)
 
 
-def _fast_solver_available() -> bool:
-    from drake_cath.planning.bench import _fast_available
-    return _fast_available()
-
-
 @pytest.mark.slow
-@pytest.mark.skipif(not _fast_solver_available(), reason="the fast statics solver is not built")
 def test_guided_reaches_lcca_on_default_arch_without_entering_lsa(tmp_path):
     scenario_path = ROOT / "models" / "scenarios" / "lcca_default.yaml"
     out = tmp_path / "out"

@@ -4,6 +4,7 @@ import dataclasses
 import math
 from pathlib import Path
 
+import yaml
 from pydrake.common.yaml import yaml_load_typed
 
 from drake_cath.core.errors import ConfigError
@@ -19,6 +20,13 @@ def load_typed(schema, path, *, what: str):
         raise ConfigError(f"{what} file not found: {path}")
     try:
         data = yaml_load_typed(schema=schema, filename=str(path))
+    except yaml.YAMLError as e:
+        where = getattr(e, "problem_mark", None)
+        line = f" at line {where.line + 1}, column {where.column + 1}" if where else ""
+        problem = getattr(e, "problem", None) or str(e).splitlines()[0]
+        hint = (" A tag takes a mapping, even an empty one: e.g. 'statics: !Snopt {}'."
+                if "found scalar" in problem else " Fix the YAML syntax there.")
+        raise ConfigError(f"{path}: not valid YAML{line}: {problem}.{hint}") from None
     except (RuntimeError, ValueError, TypeError) as e:
         message = str(e).replace("were unknown to the schema", f"are not fields of a {what}")
         raise ConfigError(f"{path}: {message}. Check the spelling against the {what} schema "
