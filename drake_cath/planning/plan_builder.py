@@ -20,8 +20,8 @@ from drake_cath.planning.planner import (
 )
 
 
-def _mm(v) -> list[float]:
-    return [round(float(x) / MM, 6) for x in v]
+def _mm(v, decimals: Optional[int] = 6) -> list[float]:
+    return [float(x) / MM if decimals is None else round(float(x) / MM, decimals) for x in v]
 
 
 def plan_header(anatomy, statics, task: Task, anatomy_yaml: Optional[str] = None) -> dict:
@@ -45,11 +45,12 @@ def plan_header(anatomy, statics, task: Task, anatomy_yaml: Optional[str] = None
                          "radius_mm": a.radius_m / MM} for a in task.avoid]})
 
 
-def plan_step(segments, rotations_rad, result, segment_length_mm: float) -> PlanStep:
+def plan_step(segments, rotations_rad, result, segment_length_mm: float,
+              tip_decimals: Optional[int] = 6) -> PlanStep:
     return PlanStep(segments=[int(m) for m in segments],
                     insertion_mm=[round(m * segment_length_mm, 9) for m in segments],
                     rotation_deg=[round(math.degrees(t), 9) for t in rotations_rad],
-                    tip_mm=_mm(result.p_tip_W), energy_J=float(result.energy_J),
+                    tip_mm=_mm(result.p_tip_W, tip_decimals), energy_J=float(result.energy_J),
                     contacts=int(len(result.contact_nodes)))
 
 
@@ -97,11 +98,13 @@ def planner_record(scenario, tools, space: SearchSpace) -> dict:
 def plan_from_controls(anatomy, statics, task: Task, segments: Sequence[Sequence[int]],
                        rotations_rad: Sequence[Sequence[float]], *,
                        mode: str = "hand-made control sequence",
-                       scenario_path: Optional[str] = None) -> Plan:
+                       scenario_path: Optional[str] = None,
+                       tip_decimals: Optional[int] = 6) -> Plan:
     """A plan of a given control sequence (V(0) cold, then each step moved to from the
     previous shape, as the diagram and the robot replay it), with the tips the statics
     gives: for replaying a chosen manoeuvre or studying a sequence the planner did not make.
-    Raises PlanningError at the first step with no equilibrium."""
+    Tips are written to `tip_decimals` mm decimals (None: full precision). Raises
+    PlanningError at the first step with no equilibrium."""
     results = replay_steps(statics, segments, rotations_rad)
     if len(results) < len(segments) or not results[-1].success:
         k = len(results) - 1
@@ -112,7 +115,7 @@ def plan_from_controls(anatomy, statics, task: Task, segments: Sequence[Sequence
     l_mm = statics.l / MM
     error = float(np.linalg.norm(results[-1].p_tip_W - task.p_W_target))
     return Plan(**plan_header(anatomy, statics, task),
-                steps=[plan_step(m, t, r, l_mm)
+                steps=[plan_step(m, t, r, l_mm, tip_decimals)
                        for m, t, r in zip(segments, rotations_rad, results)],
                 result={"reached": error < task.tolerance_m, "tip_error_mm": round(error / MM, 6),
                         "explored": len(segments), "planning_s": 0.0},
@@ -139,8 +142,8 @@ def best_tip_miss(task: Task, p_tip_W: np.ndarray) -> Optional[dict]:
 def scripted_plan(anatomy, statics, configurations) -> Plan:
     """A plan of hand-written configurations [(segments per tool, rotations per tool in
     degrees), ...], V(0) first, with no search: for replaying a chosen manoeuvre, and as a
-    small plan for tests and examples."""
+    small plan for tests and examples, so its tips keep full precision."""
     return plan_from_controls(anatomy, statics, Task.from_anatomy(anatomy),
                               [list(m) for m, _ in configurations],
                               [[math.radians(t) for t in r] for _, r in configurations],
-                              mode="scripted")
+                              mode="scripted", tip_decimals=None)
