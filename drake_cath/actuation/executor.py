@@ -16,8 +16,8 @@ from typing import Callable
 
 from drake_cath.actuation.gcode import POSTAMBLE, PREAMBLE, SYNC, Program
 from drake_cath.actuation.grbl_client import GrblClient, GrblStatus
-from drake_cath.actuation.grbl_codes import (ExecutionInterrupted, GrblAlarm,
-                                             GrblPortLost, GrblTimeout, PlanRefused)
+from drake_cath.actuation.grbl_codes import (ExecutionInterrupted, GrblAlarm, GrblPortLost,
+                                             GrblTimeout, PlanRefused, alarm_meaning)
 from drake_cath.actuation.mechanism import format_setting, settings_mismatches
 from drake_cath.actuation.run_log import ResumeState, RunLog
 from drake_cath.core.errors import ActuationError
@@ -68,6 +68,7 @@ class PlanRun:
     def prepare(self, resume: ResumeState | None, rezeroed: bool, confirm: Confirm) -> int:
         """Sets or checks the work origin; returns the first plan step to execute."""
         p, mech = self.program, self.program.mechanism
+        self._refuse_if_moving_at_connect(resume)
         status = self.client.status()
         if status.state not in ("Idle", "Alarm"):
             raise PlanRefused(f"the controller is in state {status.state}, not Idle: something "
@@ -88,7 +89,7 @@ class PlanRun:
                     f"at V(0) ({v0}) and rerun with --resume LOG --rezeroed; the plan then "
                     "restarts from V(0).")
             if not confirm(f"Is the robot at V(0): {v0}? This becomes the work origin "
-                           "(G10 L20 P1 X0 Y0)."):
+                           f"(G10 L20 P1 X0 Y0).{_unlock_note(status)}"):
                 raise PlanRefused("not confirmed that the robot is at V(0); nothing was moved.")
             self._unlock_if_alarm(status)
             self._send_setup(list(PREAMBLE) + ["G10 L20 P1 X0 Y0"])
@@ -100,7 +101,7 @@ class PlanRun:
         here = self.client.work_position(status)[:2]
         if self._matches(here, resume.wpos):
             question = (f"Resume at plan step {first} of {p.num_steps} from X={here[0]:.4f} mm, "
-                        f"Y={here[1]:.2f} deg (as logged)?")
+                        f"Y={here[1]:.2f} deg (as logged)?{_unlock_note(status)}")
             if not confirm(question):
                 raise PlanRefused("resume not confirmed; nothing was moved.")
             self._unlock_if_alarm(status)
@@ -109,7 +110,8 @@ class PlanRun:
             question = (f"The controller reports X={here[0]:.4f} mm, Y={here[1]:.2f} deg but the "
                         f"log's last position is X={resume.wpos[0]:.4f} mm, Y={resume.wpos[1]:.2f}"
                         " deg (a board resets when its port opens). Has the stage NOT moved "
-                        "since the stop? The log's position then becomes the work position.")
+                        "since the stop? The log's position then becomes the work position."
+                        f"{_unlock_note(status)}")
             if not confirm(question):
                 raise PlanRefused("position not confirmed: re-zero at V(0) and rerun with "
                                   "--resume LOG --rezeroed.")
@@ -120,8 +122,25 @@ class PlanRun:
         self.last_done_step = resume.last_done_step
         return first
 
+    def _refuse_if_moving_at_connect(self, resume: ResumeState | None):
+        """GRBL answers the connect-time soft reset with ALARM:3 when it stopped a board that
+        was moving: something drove it, and its step count no longer matches the stage."""
+        alarms = self.client.connect_alarms
+        if not alarms:
+            return
+        again = ("rerun with --resume LOG --rezeroed" if resume is not None else "rerun")
+        message = (f"the controller on {self.client.url} was moving when its port opened: the "
+                   f"connect-time soft reset stopped it with ALARM:{alarms[0]} "
+                   f"({alarm_meaning(alarms[0])}), so its position is no longer trusted. It is "
+                   "left locked (Alarm) and nothing of the plan was sent. Find what was driving it, put the robot "
+                   f"back at V(0), then {again}.")
+        self.log.write("stop", durable=True, reason=f"moving when the port opened: ALARM:"
+                       f"{alarms[0]}", position_known=False, wpos=None, message=message)
+        raise PlanRefused(message)
+
     def _unlock_if_alarm(self, status: GrblStatus):
         if status.state == "Alarm":
+            self.log.write("event", text="unlocking the controller ($X), as confirmed")
             self.client.unlock()
 
     def _send_setup(self, lines):
@@ -252,9 +271,10 @@ class PlanRun:
         return StopReport(reason, known, wpos, status.state)
 
     def _after_alarm(self, alarm: GrblAlarm) -> StopReport:
-        """GRBL already stopped itself; a reset clears a critical alarm's lock-up."""
+        """GRBL already stopped itself; a reset, once GRBL takes one, clears a critical
+        alarm's lock-up and makes it answer `?` again."""
         try:
-            self.client.soft_reset()
+            self.client.recover_from_alarm()
             status = self.client.status()
             wpos = self.client.work_position(status)[:2]
         except (GrblPortLost, GrblTimeout):
@@ -290,6 +310,12 @@ class PlanRun:
 
     def _stopped_message(self, stop: StopReport, what: str) -> str:
         return f"{what} during plan step {self.log.step}. The robot is stopped. {self._where(stop)}"
+
+
+def _unlock_note(status: GrblStatus) -> str:
+    if status.state != "Alarm":
+        return ""
+    return " The controller is locked (Alarm); confirming unlocks it ($X)."
 
 
 @contextlib.contextmanager

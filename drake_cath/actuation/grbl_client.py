@@ -5,6 +5,11 @@ pair one-to-one with the lines sent, and push messages (status reports, `ALARM:N
 banner, `[MSG:...]`, `$x=val`, `[G54:...]`). Lines go out by send-response (the default,
 GRBL's recommendation) or by character counting against the 128-byte receive buffer.
 Realtime bytes (`?`, `!`, `~`, 0x18) are written between lines, never inside one.
+
+GRBL 1.1h's timing around resets and alarms (grbl/report.c `report_alarm_message`, protocol.c
+`protocol_exec_rt_system`, stepper.c `st_go_idle`): a reset that stops motion answers ALARM:3
+after the $1 ms stepper dwell, then waits 500 ms before the banner; after ALARM:1 or 2 GRBL
+waits 500 ms, prints `[MSG:Reset to continue]` and drops every reset sent before that message.
 """
 
 import dataclasses
@@ -25,6 +30,10 @@ MAX_LINE_CHARS = 80
 STATUS_QUERY, FEED_HOLD, CYCLE_RESUME, SOFT_RESET = b"?", b"!", b"~", b"\x18"
 _REALTIME_NAMES = {STATUS_QUERY: "?", FEED_HOLD: "!", CYCLE_RESUME: "~", SOFT_RESET: "0x18"}
 _BANNER = re.compile(r"^Grbl (\S+) \['\$' for help\]$")
+RESET_TO_CONTINUE = "[MSG:Reset to continue]"
+# A reset that stops motion answers within $1 (at most 255 ms) + 500 ms; this leaves margin.
+RESET_ANSWER_S = 1.0
+ALARM_MESSAGE_DELAY_S = 0.5  # report.c report_alarm_message: delay_ms(500)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,10 +82,12 @@ class GrblClient:
         self._responses: queue.Queue = queue.Queue()
         self._statuses: queue.Queue = queue.Queue()
         self._banners: queue.Queue = queue.Queue()
+        self._messages: queue.Queue = queue.Queue()  # [MSG:...] feedback lines
         self._pushes: list[str] = []
         self._lost: Exception | None = None
         self._reader = None
         self.alarm: int | None = None
+        self.connect_alarms: list[int] = []  # alarms the connect-time soft reset raised
         self.banner = ""
         self.wco = (0.0, 0.0, 0.0)
         self.last_status: GrblStatus | None = None
@@ -96,8 +107,16 @@ class GrblClient:
         banner = self._wait_banner(self.banner_timeout_s)
         if banner is None:
             self._log("event", f"no banner within {self.banner_timeout_s} s: soft reset")
-            self.realtime(SOFT_RESET)
-            banner = self._wait_banner(self.banner_timeout_s)
+            banner, self.connect_alarms = self._reset_once(self.banner_timeout_s + RESET_ANSWER_S)
+        if self.connect_alarms:
+            self._log("event", "the connect-time soft reset raised ALARM:" + ",".join(
+                str(a) for a in self.connect_alarms) + ": the controller was moving")
+        if banner is None and self.connect_alarms:
+            self.close()
+            raise GrblTimeout(
+                f"{self.url} answered the connect-time soft reset with ALARM:"
+                f"{self.connect_alarms[0]} but sent no banner: it was moving and its position "
+                "is no longer trusted; power it down, check it, and reconnect.")
         if banner is None:
             self.close()
             raise GrblNoBanner(
@@ -175,6 +194,8 @@ class GrblClient:
             self._banners.put(line)
             self._responses.put(("banner", line))
         else:
+            if line.startswith("[MSG:"):
+                self._messages.put(line)
             self._pushes.append(line)
 
     def _check_lost(self):
@@ -205,15 +226,55 @@ class GrblClient:
         self.realtime(CYCLE_RESUME)
 
     def soft_reset(self, timeout_s: float | None = None) -> list[int]:
-        """Sends 0x18 and waits for the banner; returns the alarm codes GRBL pushed meanwhile."""
+        """Sends 0x18 and waits for the banner, once more if none came (a reset GRBL dropped);
+        returns the alarm codes GRBL pushed meanwhile (ALARM:3: it was moving)."""
+        wait = timeout_s or self.banner_timeout_s + RESET_ANSWER_S
+        alarms = []
+        for attempt in range(2):
+            banner, pushed = self._reset_once(wait)
+            alarms += pushed
+            if banner is not None:
+                return alarms
+            self._log("event", f"no banner within {wait:.2f} s of the soft reset"
+                      + ("; resetting once more" if attempt == 0 else ""))
+        raise GrblTimeout(f"no banner from {self.url} after two soft resets: power the "
+                          "controller down if the robot is moving.")
+
+    def recover_from_alarm(self, timeout_s: float | None = None) -> list[int]:
+        """After ALARM:N, resets GRBL once it can take a reset: ALARM:1/2 lock it up after
+        a 500 ms delay that drops any reset sent meanwhile, so this waits for its
+        '[MSG:Reset to continue]' first; after other alarms GRBL resets itself (its banner
+        comes without a reset). Returns the alarms pushed by the reset."""
+        deadline = time.monotonic() + (timeout_s or ALARM_MESSAGE_DELAY_S + RESET_ANSWER_S)
+        while time.monotonic() < deadline:
+            try:
+                message = self._messages.get(timeout=0.02)
+            except queue.Empty:
+                self._check_lost()
+                if not self._banners.empty():
+                    self._drain(self._banners)
+                    self._log("event", "the controller reset itself after the alarm")
+                    time.sleep(0.05)
+                    return []
+                continue
+            if message == RESET_TO_CONTINUE:
+                break
+        else:
+            self._log("event", f"no '{RESET_TO_CONTINUE}' after ALARM:{self.alarm}: "
+                      "resetting anyway")
+        return self.soft_reset()
+
+    def _reset_once(self, wait_s: float) -> tuple[str | None, list[int]]:
+        """0x18, then the banner (or None after `wait_s`) and the alarms pushed before it."""
         self._drain(self._banners)
         self._drain(self._responses)
+        self._drain(self._messages)
         self.realtime(SOFT_RESET)
-        deadline = time.monotonic() + (timeout_s or self.banner_timeout_s + 1.0)
+        deadline = time.monotonic() + wait_s
         alarms = []
         while time.monotonic() < deadline:
             try:
-                kind, value = self._responses.get(timeout=0.05)
+                kind, value = self._responses.get(timeout=0.02)
             except queue.Empty:
                 self._check_lost()
                 continue
@@ -221,12 +282,11 @@ class GrblClient:
                 alarms.append(value)
             elif kind == "banner":
                 self._drain(self._banners)
-                time.sleep(0.05)
-                return alarms
+                time.sleep(0.05)  # the '$X to unlock' message that follows the banner
+                return value, alarms
             elif kind == "lost":
                 self._check_lost()
-        raise GrblTimeout(f"no banner from {self.url} after a soft reset: power the "
-                          "controller down if the robot is moving.")
+        return None, alarms
 
     @staticmethod
     def _drain(q: queue.Queue):
