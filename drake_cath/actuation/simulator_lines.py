@@ -17,7 +17,7 @@ from drake_cath.actuation.simulator_motion import PLANNER_BLOCKS, plan_block
 LINE_BUFFER_SIZE = 80  # protocol.c: a line keeps at most 79 characters
 _INTEGER_SETTINGS = {0, 1, 2, 3, 4, 5, 6, 10, 13, 20, 21, 22, 23, 26, 32}  # uint8 in EEPROM
 _ZERO_DECIMAL_SETTINGS = {30, 31}  # printed with N_DECIMAL_RPMVALUE = 0
-_WORD = re.compile(r"([A-Z])([-+]?(?:\d+\.?\d*|\.\d+))")
+_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)")
 _GRBL_VALUE_LETTERS = set("FIJKLNPRSTXYZ")  # gcode.c: other letters are error:20
 _GROUPS = {0: "motion", 1: "motion", 4: "non_modal", 10: "non_modal", 20: "units",
            21: "units", 54: "wcs", 90: "distance", 91: "distance", 93: "feed", 94: "feed"}
@@ -25,6 +25,21 @@ _JOG_GROUPS = {20: "units", 21: "units", 53: "non_modal", 90: "distance", 91: "d
 HELP = "[HLP:$$ $# $G $I $N $x=val $Nx=line $J=line $SLP $C $X $H ~ ! ? ctrl-x]"
 
 Reply = str | Callable[[], str | None]
+
+
+def parse_words(line: str) -> list[tuple[str, str]] | str:
+    """gcode.c's word loop: a letter, then a number (error:1 without the letter, error:2
+    without the number)."""
+    words, pos = [], 0
+    while pos < len(line):
+        if not "A" <= line[pos] <= "Z":
+            return "error:1"
+        number = _NUMBER.match(line, pos + 1)
+        if number is None:
+            return "error:2"
+        words.append((line[pos], number.group()))
+        pos = number.end()
+    return words
 
 
 def clean_line(raw: str) -> str:
@@ -88,10 +103,8 @@ class GrblLineInterpreter:
             return self._system_command(line)
         if self._state in ("Alarm", "Jog"):
             return "error:9"
-        words = _WORD.findall(line)
-        if "".join(l + v for l, v in words) != line:
-            return "error:1" if re.search(r"[A-Z](?![-+.\d])", line) else "error:2"
-        return self._gcode(words)
+        words = parse_words(line)
+        return words if isinstance(words, str) else self._gcode(words)
 
     # -- $ commands ----------------------------------------------------------------------
     def _system_command(self, line: str) -> Reply:
@@ -189,9 +202,9 @@ class GrblLineInterpreter:
     def _jog(self, body: str) -> Reply:
         """gcode.c with GC_PARSER_JOG_MOTION, then jog.c jog_execute: a G1 at F units/min that
         leaves the parser's modes as they were."""
-        words = _WORD.findall(body)
-        if "".join(l + v for l, v in words) != body:
-            return "error:1" if re.search(r"[A-Z](?![-+.\d])", body) else "error:2"
+        words = parse_words(body)
+        if isinstance(words, str):
+            return words
         groups, values, disallowed = {}, {}, False
         for letter, text in words:
             if letter == "G":
