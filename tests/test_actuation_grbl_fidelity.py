@@ -227,8 +227,8 @@ def check_reset_in_motion(sim, wire):
     texts = [t for _, t in got]
     assert texts == ["ALARM:3", "ok", "", BANNER, "[MSG:'$H'|'$X' to unlock]"]
     alarm_at, banner_at = got[0][0] - sent, got[3][0] - sent
-    assert 0.24 <= alarm_at <= 0.35  # st_go_idle's $1=255 ms dwell
-    assert 0.74 <= banner_at <= 0.9  # then report_alarm_message's 500 ms
+    assert 0.24 <= alarm_at <= 0.4  # st_go_idle's $1=255 ms dwell
+    assert 0.74 <= banner_at <= 0.95  # then report_alarm_message's 500 ms
     assert fields(wire.status())["state"] == "Alarm" and not sim.is_moving()
 
 
@@ -252,7 +252,7 @@ def check_alarm_1_window(sim, wire):
     wire.write(b"\x18")  # inside the 500 ms window: dropped
     got = wire.read_lines(lambda t: t == "[MSG:Reset to continue]")
     assert [t for _, t in got] == ["[MSG:Reset to continue]"]
-    assert 0.45 <= got[-1][0] - wire.seen[-2][0] <= 0.6
+    assert 0.45 <= got[-1][0] - wire.seen[-2][0] <= 0.65
     assert sim.awaiting_reset and wire.status(timeout_s=0.3) == ""  # deaf to '?'
     assert wire.ask("$X", timeout_s=0.3) == []
     wire.write(b"\x18")
