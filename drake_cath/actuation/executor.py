@@ -128,12 +128,12 @@ class PlanRun:
         alarms = self.client.connect_alarms
         if not alarms:
             return
-        again = ("rerun with --resume LOG --rezeroed" if resume is not None else "rerun")
+        again = "rerun with --resume LOG --rezeroed" if resume is not None else "rerun"
         message = (f"the controller on {self.client.url} was moving when its port opened: the "
                    f"connect-time soft reset stopped it with ALARM:{alarms[0]} "
                    f"({alarm_meaning(alarms[0])}), so its position is no longer trusted. It is "
-                   "left locked (Alarm) and nothing of the plan was sent. Find what was driving it, put the robot "
-                   f"back at V(0), then {again}.")
+                   "left locked (Alarm) and nothing of the plan was sent. Find what was "
+                   f"driving it, put the robot back at V(0), then {again}.")
         self.log.write("stop", durable=True, reason=f"moving when the port opened: ALARM:"
                        f"{alarms[0]}", position_known=False, wpos=None, message=message)
         raise PlanRefused(message)

@@ -455,4 +455,4 @@ class SimulatedGrblController(GrblLineInterpreter):
 
 
 def _axes(values) -> str:
-    return ",".join(f"{v + 0.0:.3f}" for v in values)  # + 0.0: -0.0 prints 0.000, as printFloat does
+    return ",".join(f"{v + 0.0:.3f}" for v in values)  # + 0.0: -0.0 prints 0.000, as in GRBL
