@@ -94,7 +94,9 @@ class GrblClient:
 
     # -- connection ------------------------------------------------------------------------
     def connect(self) -> str:
-        """Opens the port and waits for the banner, soft-resetting once if none comes."""
+        """Opens the port and waits for the banner, soft-resetting once if none comes; the
+        alarms that reset raised (ALARM:3: the board was moving) are kept in connect_alarms
+        for the caller to report, and nothing is unlocked."""
         try:
             self._serial = serial.serial_for_url(self.url, baudrate=self.baud, timeout=0.05,
                                                  write_timeout=2.0, exclusive=True)
