@@ -365,7 +365,7 @@ BEHAVIOURS = [
      "system.c system_execute_line (default case); report.c report_ngc_parameters",
      check_ngc_parameters_only_idle_or_alarm),
     ("$X unlocks an alarm with [MSG:Caution: Unlocked]",
-     "system.c system_execute_line ('X'); report.c report_feedback_message; commands.md $X",
+     "system.c system_execute_line ('X'); report.c report_feedback_message",
      check_unlock),
     ("Ctrl-X in motion: ALARM:3 after $1 ms, ok for the interrupted line, banner 500 ms on",
      "motion_control.c mc_reset; stepper.c st_go_idle; report.c report_alarm_message; "
@@ -377,13 +377,14 @@ BEHAVIOURS = [
      "report_alarm_message; limits.c", check_alarm_1_window),
     ("! feed hold (Hold:1, Hold:0, lines not read), ~ resume",
      "protocol.c protocol_exec_rt_system (EXEC_FEED_HOLD, EXEC_CYCLE_START), "
-     "protocol_exec_rt_suspend; commands.md", check_feed_hold_and_resume),
+     "protocol_exec_rt_suspend; interface.md Real-Time Control Commands",
+     check_feed_hold_and_resume),
     ("planner back-pressure: 15 blocks, the next motion line's ok waits",
      "motion_control.c mc_line (plan_check_full_buffer); report.c (Bf); interface.md",
      check_planner_back_pressure),
     ("$J= jogs: state Jog, G-code error:9, jog cancel, errors 22/16/8, modes kept",
      "system.c system_execute_line ('J'); gcode.c gc_execute_line (GC_PARSER_JOG_MOTION); "
-     "jog.c jog_execute; protocol.c (SUSPEND_JOG_CANCEL); jogging.md", check_jog),
+     "jog.c jog_execute; protocol.c (SUSPEND_JOG_CANCEL)", check_jog),
     ("$ settings and G54 persist across Ctrl-X and power cycles (EEPROM)",
      "settings.c settings_write_coord_data, settings_store_global_setting; gcode.c gc_init; "
      "interface.md EEPROM Issues", check_eeprom_persists),
