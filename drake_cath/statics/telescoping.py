@@ -25,14 +25,12 @@ import numpy as np
 
 from drake_cath.core.kinematics import ChainState, rotation_about_z
 from drake_cath.core.lumen import FreeSpace, Lumen
+from drake_cath.core.substeps import quasi_static_substeps
 from drake_cath.core.tools import ToolSpec, segment_properties
 from drake_cath.statics.problem import (CONTACT_TOLERANCE_M, FEASIBILITY_TOLERANCE_M,
                                         ChainProblem, StaticsResult)
 from drake_cath.statics.program import Ipopt, Snopt
 from drake_cath.statics.sqp import FastSqp
-
-# The largest rotation of a tool between two solves of one quasi-static move (see `move`).
-MAX_SUBSTEP_ROTATION_RAD = np.radians(10.0)
 
 # The statics backends, as a scenario chooses them (`statics: !FastSqp {...}`).
 Backend = Union[Snopt, Ipopt, FastSqp]
@@ -151,21 +149,18 @@ class TelescopingStatics:
              rotations_rad: Sequence[float]) -> StaticsResult:
         """The quasi-static move of the real tools from `previous`'s equilibrium (None: cold,
         the tools inserted straight) to (segments, rotations): solved through intermediate
-        configurations, at most one segment and MAX_SUBSTEP_ROTATION_RAD per tool apart, each
+        configurations, at most one segment and 10° per tool apart (core.substeps), each
         warm-started from the last. One solve across a larger move can land on another branch
         of equilibria (a snap-through the real wire would not take), and which branch it
         finds then depends on rounding; the sub-steps follow the branch the wire is on. Every
         plan step, replay and study uses this, so a plan replays as it was planned."""
         if previous is None or not previous.success:
             return self.solve(segments, rotations_rad)
-        m0, t0 = np.asarray(previous.segments), np.asarray(previous.rotations_rad, float)
-        m1, t1 = np.asarray(segments), np.asarray(rotations_rad, float)
-        n = max(1, int(np.max(np.abs(m1 - m0))),
-                int(np.ceil(np.max(np.abs(t1 - t0)) / MAX_SUBSTEP_ROTATION_RAD - 1e-9)))
+        substeps = quasi_static_substeps(previous.segments, previous.rotations_rad, segments,
+                                         rotations_rad)
+        n = len(substeps)
         result, elapsed = previous, 0.0
-        for k in range(1, n + 1):
-            m_k = m1 if k == n else np.rint(m0 + (m1 - m0) * k / n).astype(int)
-            t_k = t1 if k == n else t0 + (t1 - t0) * k / n
+        for k, (m_k, t_k) in enumerate(substeps, start=1):
             result = self.solve([int(m) for m in m_k], [float(t) for t in t_k],
                                 warm_start=result)
             elapsed += result.solve_time_s

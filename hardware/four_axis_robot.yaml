@@ -1,0 +1,89 @@
+# A four-axis robot on two boards: the paper's guidewire actuator twice, one per tool, each
+# an Arduino Uno + CNC Shield V3 (A4988 at 1/16) running GRBL 1.1h on its own USB port.
+#   board "wire":     X = the wire's insertion, Y = its rotation;
+#   board "catheter": X = the catheter's insertion, Y = its rotation (a second actuator whose
+#                     12-tooth gear is clamped on the catheter's hub).
+name: four_axis_robot
+description: "the paper's actuator twice: wire (board wire) and catheter (board catheter)"
+controllers:
+  - name: wire
+    grbl_settings_file: four_axis_robot.wire.grbl.txt
+    max_step_rate_hz: 30000.0
+    axes:
+      - grbl_axis: X
+        tool: radifocus_glidewire_035
+        dof: insertion
+        # T6x1: 6 mm screw, 1 mm pitch, single start -> 1 mm of carriage travel per turn.
+        # 200 full steps/rev x 16 microsteps / 1 mm = 3200 steps/mm ($100), 0.3125 um/step.
+        drive: !LeadScrew {lead_mm: 1.0}
+        motor_full_steps_per_rev: 200
+        microstepping: 16
+        # The operator puts the carriage at its proximal end (0 mm) with the plan's V(0)
+        # inserted, then zeroes; every plan step must keep the carriage within 0..100 mm.
+        travel: 100.0
+        position_at_start: 0.0
+        # 1 mm/s advance for execution, 3 mm/s hard limit (9600 step/s, below GRBL's 30 kHz).
+        feed_per_min: 60.0
+        max_feed_per_min: 180.0
+        acceleration_per_s2: 20.0
+        # A plan step is a quasi-static increment; a larger jump means the plan's statics do
+        # not describe the motion in between.
+        max_step: 10.0
+      - grbl_axis: Y
+        tool: radifocus_glidewire_035
+        dof: rotation
+        # 80-tooth motor gear -> 12-tooth wire gear: 2400 wire degrees per motor turn;
+        # 3200 microsteps / 2400 deg = 1.3333333 steps/deg ($101), 0.75 deg per microstep.
+        # (The paper's 41 mm / 7 mm pitch diameters do not fit the tooth counts; the tooth
+        # ratio is what counts.)
+        drive: !GearPair {motor_gear_teeth: 80, tool_gear_teeth: 12}
+        motor_full_steps_per_rev: 200
+        microstepping: 16
+        # A wire held at the hub and twisted more than a few turns stores torsion and whips.
+        travel: 1080.0
+        # 30 deg/s for execution, 90 deg/s hard limit.
+        feed_per_min: 1800.0
+        max_feed_per_min: 5400.0
+        acceleration_per_s2: 360.0
+        max_step: 180.0
+  - name: catheter
+    grbl_settings_file: four_axis_robot.catheter.grbl.txt
+    max_step_rate_hz: 30000.0
+    axes:
+      - grbl_axis: X
+        tool: vertebral_catheter_5f
+        dof: insertion
+        # T6x1: 6 mm screw, 1 mm pitch, single start -> 1 mm of carriage travel per turn.
+        # 200 full steps/rev x 16 microsteps / 1 mm = 3200 steps/mm ($100), 0.3125 um/step.
+        drive: !LeadScrew {lead_mm: 1.0}
+        motor_full_steps_per_rev: 200
+        microstepping: 16
+        # The operator puts the carriage at its proximal end (0 mm) with the plan's V(0)
+        # inserted, then zeroes; every plan step must keep the carriage within 0..100 mm.
+        travel: 100.0
+        position_at_start: 0.0
+        # 1 mm/s advance for execution, 3 mm/s hard limit (9600 step/s, below GRBL's 30 kHz).
+        feed_per_min: 60.0
+        max_feed_per_min: 180.0
+        acceleration_per_s2: 20.0
+        # A plan step is a quasi-static increment; a larger jump means the plan's statics do
+        # not describe the motion in between.
+        max_step: 10.0
+      - grbl_axis: Y
+        tool: vertebral_catheter_5f
+        dof: rotation
+        # 80-tooth motor gear -> 12-tooth wire gear: 2400 wire degrees per motor turn;
+        # 3200 microsteps / 2400 deg = 1.3333333 steps/deg ($101), 0.75 deg per microstep.
+        # (The paper's 41 mm / 7 mm pitch diameters do not fit the tooth counts; the tooth
+        # ratio is what counts.)
+        drive: !GearPair {motor_gear_teeth: 80, tool_gear_teeth: 12}
+        motor_full_steps_per_rev: 200
+        microstepping: 16
+        # A wire held at the hub and twisted more than a few turns stores torsion and whips.
+        travel: 1080.0
+        # 30 deg/s for execution, 90 deg/s hard limit.
+        feed_per_min: 1800.0
+        max_feed_per_min: 5400.0
+        acceleration_per_s2: 360.0
+        max_step: 180.0
+source: "two copies of the actuator of Tamhankar & Pittiglio, sec. IV"

@@ -1,0 +1,50 @@
+# The guidewire robot of Tamhankar & Pittiglio (section IV, "Actuation System"): one Arduino
+# Uno + CNC Shield V3 + A4988 drivers at 1/16 microstepping, running GRBL 1.1h.
+#   X: the wire's insertion, a 100 mm linear stage with a T6x1 lead screw and a NEMA 11;
+#   Y: the wire's rotation, a NEMA 17 whose 80-tooth gear drives a 12-tooth gear on the wire.
+# The catheter is not driven: a plan for this robot keeps it at V(0).
+# Lengths in mm, angles in degrees, feeds per minute (G-code units).
+name: paper_guidewire_robot
+description: "the paper's guidewire actuator: wire insertion (X) and rotation (Y) on one board"
+controllers:
+  - name: wire
+    grbl_settings_file: paper_guidewire_robot.grbl.txt
+    max_step_rate_hz: 30000.0
+    axes:
+      - grbl_axis: X
+        tool: radifocus_glidewire_035
+        dof: insertion
+        # T6x1: 6 mm screw, 1 mm pitch, single start -> 1 mm of carriage travel per turn.
+        # 200 full steps/rev x 16 microsteps / 1 mm = 3200 steps/mm ($100), 0.3125 um/step.
+        drive: !LeadScrew {lead_mm: 1.0}
+        motor_full_steps_per_rev: 200
+        microstepping: 16
+        # The operator puts the carriage at its proximal end (0 mm) with the plan's V(0)
+        # inserted, then zeroes; every plan step must keep the carriage within 0..100 mm.
+        travel: 100.0
+        position_at_start: 0.0
+        # 1 mm/s advance for execution, 3 mm/s hard limit (9600 step/s, below GRBL's 30 kHz).
+        feed_per_min: 60.0
+        max_feed_per_min: 180.0
+        acceleration_per_s2: 20.0
+        # A plan step is a quasi-static increment; a larger jump means the plan's statics do
+        # not describe the motion in between.
+        max_step: 10.0
+      - grbl_axis: Y
+        tool: radifocus_glidewire_035
+        dof: rotation
+        # 80-tooth motor gear -> 12-tooth wire gear: 2400 wire degrees per motor turn;
+        # 3200 microsteps / 2400 deg = 1.3333333 steps/deg ($101), 0.75 deg per microstep.
+        # (The paper's 41 mm / 7 mm pitch diameters do not fit the tooth counts; the tooth
+        # ratio is what counts.)
+        drive: !GearPair {motor_gear_teeth: 80, tool_gear_teeth: 12}
+        motor_full_steps_per_rev: 200
+        microstepping: 16
+        # A wire held at the hub and twisted more than a few turns stores torsion and whips.
+        travel: 1080.0
+        # 30 deg/s for execution, 90 deg/s hard limit.
+        feed_per_min: 1800.0
+        max_feed_per_min: 5400.0
+        acceleration_per_s2: 360.0
+        max_step: 180.0
+source: "Tamhankar & Pittiglio, Towards Autonomous Navigation of Neuroendovascular Tools..., sec. IV; feeds and limits chosen here"
