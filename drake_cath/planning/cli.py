@@ -45,6 +45,9 @@ def register(subparsers):
     p.add_argument("--solver", choices=SOLVERS, help="statics solver (default: the scenario's)")
     p.add_argument("--max-explored", type=int, help="budget of explored configurations")
     p.add_argument("--time-budget", type=float, metavar="S", help="planning time budget (s)")
+    p.add_argument("--robot", metavar="YAML",
+                   help="the robot that will run the plan (hardware/*.yaml); the planner moves "
+                        "only its degrees of freedom (default: the scenario's robot:)")
     p.add_argument("--no-viz", action="store_true", help="write plan.json and tree.json only")
     p.add_argument("--check-with", choices=REFERENCE_SOLVERS,
                    help="replay the plan with this reference solver and record how far its "
@@ -69,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     scenario = with_overrides(
         load_scenario(args.scenario), mode=args.mode, seed=args.seed, solver=args.solver,
         max_explored=args.max_explored, time_budget_s=args.time_budget,
-        verify_with=args.verify_with)
+        verify_with=args.verify_with, robot=args.robot)
     out = Path(args.out)
     # The world is built before the progress bar: a bad target is refused here.
     setup = make_setup(scenario)

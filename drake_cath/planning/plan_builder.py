@@ -78,6 +78,9 @@ def make_plan(setup, result: PlanningResult) -> Plan:
         extra={"max_penetration_mm": round(max(n.penetration_m for n in path) / MM, 6),
                "penetration_limit_mm": MAX_PENETRATION_M / MM,
                "planner": planner_record(scenario, setup.tools, space)})
+    robot = scenario.robot_spec()
+    if robot is not None:
+        plan.extra["robot"] = robot.record()
     if not result.reached:
         miss = best_tip_miss(task, result.best.tip_W)
         if miss is not None:

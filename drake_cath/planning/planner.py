@@ -22,6 +22,7 @@ import numpy as np
 from drake_cath.anatomy.anatomy import AvoidSphere
 from drake_cath.anatomy.exact_distance import ScreenedPenetration
 from drake_cath.core.errors import PlanningError
+from drake_cath.core.robot import INSERTION, ROTATION
 from drake_cath.core.units import MM
 from drake_cath.planning.scenario import derived_steps
 from drake_cath.statics.telescoping import StaticsResult, TelescopingStatics
@@ -89,21 +90,43 @@ class SearchSpace:
     step_segments: int
     step_rotation_rad: float
     rotation_bounds_rad: tuple = (-math.pi, math.pi)
+    # The actuated tools whose insertion / rotation moves (None: all of them); the others
+    # stay at V(0) (a robot that drives only some degrees of freedom).
+    inserted: Optional[list[int]] = None
+    rotated: Optional[list[int]] = None
 
     @classmethod
     def from_scenario(cls, scenario, tools, tolerance_m: float) -> "SearchSpace":
         m0 = scenario.initial_segments()
         step_m, step_theta = derived_steps(scenario, tools, tolerance_m)
-        return cls(m0, scenario.initial_rotations_rad(), list(m0), scenario.max_segments(tools),
-                   scenario.actuated_indices(tools), step_m, step_theta)
+        space = cls(m0, scenario.initial_rotations_rad(), list(m0), scenario.max_segments(tools),
+                    scenario.actuated_indices(tools), step_m, step_theta)
+        if scenario.robot_spec() is not None:
+            space.inserted = scenario.driven_indices(tools, INSERTION)
+            space.rotated = scenario.driven_indices(tools, ROTATION)
+        return space
+
+    def inserts(self, j: int) -> bool:
+        return j in (self.actuated if self.inserted is None else self.inserted)
+
+    def rotates(self, j: int) -> bool:
+        return j in (self.actuated if self.rotated is None else self.rotated)
 
     def clamp(self, segments, rotations, rotation_limit_rad: Optional[float] = None):
+        """Within the travel and the rotation range; a degree of freedom that does not move
+        (see `inserted`, `rotated`) kept at V(0)."""
         segments = [int(min(max(m, lo), hi)) for m, lo, hi in
                     zip(segments, self.segments_min, self.segments_max)]
         lo, hi = self.rotation_bounds_rad if rotation_limit_rad is None else \
             (-rotation_limit_rad, rotation_limit_rad)
-        rotations = [float(min(max(t, lo), hi)) for t in rotations]
-        return tuple(segments), tuple(round(t, 12) for t in rotations)
+        rotations = [round(float(min(max(t, lo), hi)), 12) for t in rotations]
+        if self.inserted is not None:
+            segments = [m if j in self.inserted else self.initial_segments[j]
+                        for j, m in enumerate(segments)]
+        if self.rotated is not None:
+            rotations = [t if j in self.rotated else self.initial_rotations_rad[j]
+                         for j, t in enumerate(rotations)]
+        return tuple(segments), tuple(rotations)
 
 
 @dataclasses.dataclass

@@ -6,7 +6,8 @@
 
 - RAND_CONF draws, for every actuated tool, M_j uniformly among the whole segment counts of
   its travel and θ_j uniformly in [-180°, 180°); tools the planner does not move keep V(0)'s
-  values. The draws come from a seeded numpy Generator, so a seed fixes the plan.
+  values, as do the degrees of freedom a robot does not drive. The draws come from a seeded
+  numpy Generator, so a seed fixes the plan.
 - NEAREST_VERTEX uses ‖V - V'‖ with each coordinate measured in its own steer step:
   d² = Σ_j ((M_j - M'_j)/ΔM)² + ((θ_j - θ'_j)/Δθ)². One step of insertion and one step of
   rotation are then equally far, which is the scaling under which STEER's unit moves are
@@ -37,8 +38,11 @@ class PaperRRT(Planner):
         rotations = list(space.initial_rotations_rad)
         lo, hi = space.rotation_bounds_rad
         for j in space.actuated:
-            segments[j] = int(self.rng.integers(space.segments_min[j], space.segments_max[j] + 1))
-            rotations[j] = float(self.rng.uniform(lo, hi))
+            if space.inserts(j):
+                segments[j] = int(self.rng.integers(space.segments_min[j],
+                                                    space.segments_max[j] + 1))
+            if space.rotates(j):
+                rotations[j] = float(self.rng.uniform(lo, hi))
         return np.array(segments, float), np.array(rotations, float)
 
     def _coordinates(self, nodes):

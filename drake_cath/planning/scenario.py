@@ -24,6 +24,7 @@ import numpy as np
 from drake_cath.core.config import check_positive, load_typed
 from drake_cath.core.errors import ConfigError
 from drake_cath.core.kinematics import ChainState
+from drake_cath.core.robot import INSERTION, Robot, load_robot, resolve_robot_path
 from drake_cath.core.tools import ToolSpec, load_tool, segment_properties
 from drake_cath.core.units import MM
 from drake_cath.statics.program import Ipopt, Snopt
@@ -71,6 +72,10 @@ class Scenario:
     target_mm: Optional[list[float]] = None
     target_tolerance_mm: Optional[float] = None
     planner: PlannerSettings = dataclasses.field(default_factory=PlannerSettings)
+    # The robot that will run the plan (hardware/*.yaml, relative to this file): the planner
+    # moves only its degrees of freedom, each tool's insertion and rotation separately, and
+    # the plan records it. null: planner.actuated_tools, both degrees of freedom of each.
+    robot: Optional[str] = None
     # The statics backend (statics.telescoping.Backend, spelt out for yaml_load_typed).
     statics: Union[Snopt, Ipopt, FastSqp] = dataclasses.field(default_factory=Snopt)
     description: str = ""
@@ -98,6 +103,20 @@ class Scenario:
             cached = self._tool_specs = (key, specs)
         return cached[1]
 
+    def robot_path(self) -> Optional[Path]:
+        if not self.robot:
+            return None
+        relative = self.base_dir / self.robot
+        return relative.resolve() if relative.is_file() else resolve_robot_path(self.robot)
+
+    def robot_spec(self) -> Optional[Robot]:
+        """The robot, its YAML read once per scenario (and its copies); None without one."""
+        path = self.robot_path()
+        cached = getattr(self, "_robot", None)
+        if cached is None or cached[0] != path:
+            cached = self._robot = (path, load_robot(path) if path is not None else None)
+        return cached[1]
+
     @property
     def segment_length_m(self) -> float:
         return self.segment_length_mm * MM
@@ -110,7 +129,14 @@ class Scenario:
         return [math.radians(r) for r in rotations]
 
     def travel_segments(self, tools: list[ToolSpec]) -> list[int]:
-        travel = self.travel_mm or [t.travel_mm for t in tools]
+        travel = list(self.travel_mm or [t.travel_mm for t in tools])
+        robot = self.robot_spec()
+        if robot is not None:  # a robot's stage strokes from V(0) bound the insertions
+            for _, axis in robot.axes():
+                names = [t.name for t in tools]
+                if axis.dof == INSERTION and axis.tool in names:
+                    j = names.index(axis.tool)
+                    travel[j] = min(travel[j], axis.travel - axis.position_at_start)
         return [int(math.floor(t / self.segment_length_mm + 1e-9)) for t in travel]
 
     def max_segments(self, tools: list[ToolSpec]) -> list[int]:
@@ -120,10 +146,23 @@ class Scenario:
         return [m + t for m, t in zip(self.initial_segments(), self.travel_segments(tools))]
 
     def actuated_indices(self, tools: list[ToolSpec]) -> list[int]:
+        """The tools the planner moves: planner.actuated_tools (empty: the innermost only, the
+        paper's), or with a robot the tools it drives (those of actuated_tools, when given:
+        a tool the robot does not drive stays at V(0) whatever actuated_tools says)."""
+        names = [t.name for t in tools]
+        robot = self.robot_spec()
+        if robot is not None:
+            wanted = self.planner.actuated_tools or names
+            return [j for j, n in enumerate(names) if n in robot.tools() and n in wanted]
         if not self.planner.actuated_tools:
             return [0]
-        names = [t.name for t in tools]
         return [names.index(n) for n in self.planner.actuated_tools]
+
+    def driven_indices(self, tools: list[ToolSpec], dof: str) -> list[int]:
+        """The actuated tools whose `dof` (insertion | rotation) the planner moves."""
+        robot = self.robot_spec()
+        return [j for j in self.actuated_indices(tools)
+                if robot is None or robot.drives(tools[j].name, dof)]
 
 
 def load_scenario(path) -> Scenario:
@@ -144,10 +183,11 @@ def load_scenario(path) -> Scenario:
 
 
 def with_overrides(scenario: Scenario, mode=None, seed=None, solver=None, max_explored=None,
-                   time_budget_s=None, verify_with=None) -> Scenario:
+                   time_budget_s=None, verify_with=None, robot=None) -> Scenario:
     """A checked copy of the scenario with the given settings replaced (None keeps one).
     `solver` names a backend (snopt | ipopt | fast): the scenario's own when it has that name
-    (with its options), else that backend's defaults."""
+    (with its options), else that backend's defaults. `robot` is a robot YAML relative to the
+    current directory (or a name in hardware/)."""
     s = dataclasses.replace(scenario, planner=dataclasses.replace(scenario.planner),
                             statics=dataclasses.replace(scenario.statics))
     if hasattr(scenario, "_tool_specs"):
@@ -167,6 +207,8 @@ def with_overrides(scenario: Scenario, mode=None, seed=None, solver=None, max_ex
         s.planner.time_budget_s = float(time_budget_s)
     if verify_with is not None:
         s.planner.verify_with = None if verify_with == "none" else verify_with
+    if robot is not None:
+        s.robot = str(Path(robot).resolve()) if Path(robot).is_file() else str(robot)
     return validate_scenario(s)
 
 
@@ -225,6 +267,13 @@ def validate_scenario(s: Scenario) -> Scenario:
     if unknown:
         raise ConfigError(f"{where}: planner.actuated_tools {unknown} are not among the "
                           f"scenario's tools {names}.")
+    robot = s.robot_spec()
+    if robot is not None:
+        missing = [t for t in robot.tools() if t not in names]
+        if missing:
+            raise ConfigError(f"{where}: the robot {robot.path} drives {missing}, which are not "
+                              f"among the scenario's tools {names}; choose a robot for these "
+                              "tools (robot: hardware/<robot>.yaml).")
     if s.target_mm is not None and len(s.target_mm) != 3:
         raise ConfigError(f"{where}: target_mm must be [x, y, z] in the anatomy frame (mm).")
     return s

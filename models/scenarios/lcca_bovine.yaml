@@ -18,6 +18,9 @@ tools: [radifocus_glidewire_035, vertebral_catheter_5f]
 segment_length_mm: 1.25
 initial_insertion_mm: [12.5, 12.5]
 initial_rotation_deg: [0.0, 0.0]
+# The plans move both tools' insertions and rotations: the paper's actuator twice, one board
+# per tool (hardware/README.md). `drake-cath plan --robot` plans for another robot.
+robot: ../../hardware/four_axis_robot.yaml
 planner:
   mode: guided
   max_explored: 1500

@@ -23,6 +23,9 @@ initial_insertion_mm: [30.0, 45.0]
 # operator turns the curves toward the arch apex (the aortic_arch landmark), which is
 # -110.2 deg here (0 on the generated arches, whose bend_reference points there).
 initial_rotation_deg: [-110.0, -110.0]
+# The plans move both tools' insertions and rotations: the paper's actuator twice, one board
+# per tool (hardware/README.md). `drake-cath plan --robot` plans for another robot.
+robot: ../../hardware/four_axis_robot.yaml
 planner:
   mode: guided
   max_explored: 1500
