@@ -8,14 +8,14 @@ import pytest
 from drake_cath.actuation.grbl_client import GrblClient, parse_status
 from drake_cath.actuation.grbl_codes import (ALARM_MEANINGS, ERROR_MEANINGS, GrblAlarm,
                                              GrblError, GrblNoBanner)
-from drake_cath.actuation.mechanism import load_mechanism
+from drake_cath.actuation.grbl_settings import read_settings_file
 from drake_cath.actuation.simulator import BANNER, SimulatedGrblController, SimulatorFaults
 from drake_cath.core.errors import ActuationError
 
 
 @pytest.fixture
 def client():
-    settings = load_mechanism("hardware/paper_actuator.yaml").grbl_settings()
+    settings = read_settings_file("hardware/paper_guidewire_robot.grbl.txt")
     with SimulatedGrblController(settings, time_scale=0.05) as sim:
         with GrblClient(sim.port, banner_timeout_s=0.2) as c:
             yield c, sim

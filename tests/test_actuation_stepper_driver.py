@@ -1,5 +1,6 @@
-"""The StepperDriver LeafSystem in a Drake diagram, driven like the PlanSource drives it, on the
-simulated controller (a GrblSession opened without a port)."""
+"""The StepperDriver LeafSystem in a Drake diagram, driven like the PlanSource drives it, on
+simulated boards (a GrblSession opened without ports): the paper's one-board robot, and the
+four-axis robot of two boards, whose diagram run sends the lines `drake-cath execute` sends."""
 
 import math
 
@@ -12,17 +13,19 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from drake_cath.actuation.grbl_client import GrblClient
 from drake_cath.actuation.grbl_codes import PlanRefused
-from drake_cath.actuation.mechanism import load_mechanism
+from drake_cath.actuation.grbl_settings import load_checked_robot
 from drake_cath.actuation.run_log import RunLog, read_log
 from drake_cath.actuation.session import GrblSession, open_session
 from drake_cath.actuation.stepper_driver import StepperDriver, plan_configurations_m_rad
-from drake_cath.actuation.synthetic_plan import synthetic_guidewire_plan
+from drake_cath.actuation.synthetic_plan import synthetic_guidewire_plan, two_tool_plan
+from drake_cath.cli import main
+from drake_cath.core.paths import HARDWARE_DIR
 from drake_cath.core.errors import ActuationError
 
 
 @pytest.fixture(scope="module")
 def mechanism():
-    return load_mechanism("hardware/paper_actuator.yaml")
+    return load_checked_robot(HARDWARE_DIR / "paper_guidewire_robot.yaml")
 
 
 def simulated_session(mechanism, log_path) -> GrblSession:
@@ -62,7 +65,7 @@ def test_driver_executes_every_plan_step(mechanism, tmp_path):
         assert measured[0] == pytest.approx(q[-1, 0], abs=1e-12)
         assert abs(measured[1] - q[-1, 1]) <= math.radians(0.375)
         last = driver._program.moves[-1]
-        assert session.simulator.machine_steps()[:2] == (last.x_steps, last.y_steps)
+        assert session.simulators['wire'].machine_steps()[:2] == last.boards[0].steps
 
 
 def test_driver_refuses_a_configuration_that_is_not_the_plan(mechanism, tmp_path):
@@ -83,14 +86,14 @@ def test_driver_refuses_a_configuration_that_is_not_the_plan(mechanism, tmp_path
         with pytest.raises(PlanRefused, match="only executes plan steps"):
             simulator.AdvanceTo(0.2)
         assert sent_lines(session.log.path) == sent_on_connecting  # refused: nothing was sent
-        assert session.simulator.machine_steps() == (0, 0, 0)
+        assert session.simulators['wire'].machine_steps() == (0, 0, 0)
 
 
 def test_driver_refuses_a_plan_that_moves_the_catheter(mechanism, tmp_path):
     plan = synthetic_guidewire_plan()
     plan.steps[2].rotation_deg[1] = 45.0
     with simulated_session(mechanism, tmp_path / "run.jsonl") as session:
-        with pytest.raises(PlanRefused, match="drives only tool 1"):
+        with pytest.raises(PlanRefused, match="which the robot paper_guidewire_robot does not drive"):
             StepperDriver(plan, mechanism, session)
 
 
@@ -101,7 +104,8 @@ def test_hardware_driver_needs_the_operator_at_v0(mechanism, tmp_path):
     configuration = builder.AddSystem(ConstantVectorSource(q[0]))
     step = builder.AddSystem(ConstantVectorSource([0.0]))
     # A session on the robot that was never connected: the driver must refuse before using it.
-    session = GrblSession(GrblClient("/dev/ttyDOES_NOT_EXIST"), RunLog(tmp_path / "run.jsonl"))
+    session = GrblSession(mechanism, {"wire": GrblClient("/dev/ttyDOES_NOT_EXIST")},
+                          RunLog(tmp_path / "run.jsonl"), simulators={})
     with session:
         driver = builder.AddSystem(StepperDriver(plan, mechanism, session))
         builder.Connect(configuration.get_output_port(),
@@ -128,7 +132,7 @@ def test_driver_behind_the_plan_source(mechanism, tmp_path):
         context = driver.GetMyContextFromRoot(simulator.get_context())
         assert driver.GetOutputPort("step_done").Eval(context)[0] == len(plan.steps) - 1
         last = driver._program.moves[-1]
-        assert session.simulator.machine_steps()[:2] == (last.x_steps, last.y_steps)
+        assert session.simulators['wire'].machine_steps()[:2] == last.boards[0].steps
 
 
 def test_each_context_is_a_run_from_v0(mechanism, tmp_path):
@@ -151,6 +155,43 @@ def test_each_context_is_a_run_from_v0(mechanism, tmp_path):
             simulator.AdvanceTo(len(q) - 0.25)
             context = driver.GetMyContextFromRoot(simulator.get_context())
             assert driver.GetOutputPort("step_done").Eval(context)[0] == len(q) - 1
-            assert session.simulator.machine_steps()[:2] == (last.x_steps, last.y_steps)
-            session.simulator.hand_move_to(0.0, 0.0)  # back to V(0), where the run started
+            assert session.simulators['wire'].machine_steps()[:2] == last.boards[0].steps
+            session.simulators['wire'].hand_move_to(0.0, 0.0)  # back to V(0), where the run started
         assert [r["kind"] for r in read_log(session.log.path)].count("zero") == 2
+
+
+def test_diagram_run_sends_what_execute_sends_on_two_boards(tmp_path):
+    """The same plan through `drake-cath execute --simulator` and through a Simulator of
+    StepperDriver on simulated boards: the same lines to the same boards, in the same order."""
+    robot = load_checked_robot(HARDWARE_DIR / "four_axis_robot.yaml")
+    plan = two_tool_plan()
+    plan.result["reached"] = True
+    path = plan.write(tmp_path / "plan.json")
+    execute_log = tmp_path / "execute.jsonl"
+    assert main(["execute", str(path), "--simulator", "--yes", "--robot", robot.path,
+                 "--simulator-time-scale", "0.02", "--log", str(execute_log)]) == 0
+    q = plan_configurations_m_rad(plan)
+    builder = DiagramBuilder()
+    configuration = builder.AddSystem(zero_order_hold(q, 1.0))
+    step = builder.AddSystem(zero_order_hold(np.arange(len(q), dtype=float)[:, None], 1.0))
+    driver_log = tmp_path / "driver.jsonl"
+    with open_session(robot, driver_log, simulator_time_scale=0.02) as session:
+        driver = builder.AddSystem(StepperDriver(plan, robot, session, period_s=0.5))
+        builder.Connect(configuration.get_output_port(),
+                        driver.GetInputPort("configuration_m_rad"))
+        builder.Connect(step.get_output_port(), driver.GetInputPort("plan_step"))
+        simulator = Simulator(builder.Build())
+        simulator.AdvanceTo(len(q) - 0.25)
+        context = driver.GetMyContextFromRoot(simulator.get_context())
+        assert driver.GetOutputPort("step_done").Eval(context)[0] == len(q) - 1
+        final = driver._program.moves[-1]
+        for board in final.boards:
+            assert session.simulators[board.controller].machine_steps()[:2] == board.steps
+        measured = driver.GetOutputPort("measured_configuration_m_rad").Eval(context)
+        assert measured[[0, 2]] == pytest.approx(q[-1, [0, 2]], abs=1e-12)
+
+    def lines(log):
+        return [(r["board"], r["text"]) for r in read_log(log) if r["kind"] == "tx"]
+
+    assert lines(driver_log) == lines(execute_log)
+    assert len({board for board, _ in lines(execute_log)}) == 2

@@ -9,7 +9,7 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
-from drake_cath.actuation.mechanism import load_mechanism
+from drake_cath.actuation.grbl_settings import load_checked_robot
 from drake_cath.actuation.session import open_session
 from drake_cath.actuation.stepper_driver import StepperDriver
 from drake_cath.anatomy.anatomy import load_anatomy
@@ -242,7 +242,7 @@ def test_real_stepper_driver_executes_the_replayed_plan(setup, tmp_path):
     # The paper's robot drives the guidewire only: the catheter stays at V(0).
     plan = scripted_plan(anatomy, statics, [([10, 10], [0.0, 0.0]), ([14, 10], [0.0, 0.0]),
                                             ([14, 10], [30.0, 0.0]), ([18, 10], [30.0, 0.0])])
-    mechanism = load_mechanism(ROOT / "hardware/paper_actuator.yaml")
+    mechanism = load_checked_robot(ROOT / "hardware/paper_guidewire_robot.yaml")
     with open_session(mechanism, tmp_path / "run.jsonl", simulator_time_scale=0.02,
                       source="test_diagram") as session:
         driver = StepperDriver(plan, mechanism, session, period_s=STEP_S / 2)

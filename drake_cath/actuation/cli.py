@@ -1,6 +1,7 @@
-"""`drake-cath execute`: run a plan on the GRBL robot (or on the simulated controller)."""
+"""`drake-cath execute`: run a plan on a GRBL robot's boards (or on simulated boards)."""
 
 import datetime
+import os
 import sys
 import time
 from pathlib import Path
@@ -11,12 +12,14 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from drake_cath.actuation.executor import PlanRun
 from drake_cath.actuation.gcode import build_program
 from drake_cath.actuation.grbl_codes import ExecutionInterrupted, PlanRefused
-from drake_cath.actuation.mechanism import (DEFAULT_MECHANISM, format_setting, load_mechanism,
-                                            read_settings_comments, settings_mismatches)
+from drake_cath.actuation.grbl_settings import (controller_settings, format_setting,
+                                                load_checked_robot, read_settings_comments,
+                                                settings_mismatches)
 from drake_cath.actuation.run_log import file_sha256, read_log, resume_state
-from drake_cath.actuation.session import open_session
+from drake_cath.actuation.session import DEFAULT_ACK_MARGIN_S, open_session
 from drake_cath.core.errors import ActuationError, DrakeCathError
 from drake_cath.core.plan_file import read_plan
+from drake_cath.core.robot import DEFAULT_ROBOT, resolve_robot_path
 
 EXIT_INTERRUPTED = 130
 
@@ -24,47 +27,56 @@ EXIT_INTERRUPTED = 130
 def register(subparsers):
     p = subparsers.add_parser(
         "execute", help="execute a plan on the GRBL robot over serial (or the simulator)",
-        description="Execute plan.json on the GRBL 1.1 guidewire robot. Shows the G-code and "
-                    "the stage travel, asks for confirmation, streams one plan step at a time "
-                    "and logs every line to JSONL. Ctrl-C stops the robot (feed hold, then "
-                    "soft reset). --simulator runs a simulated GRBL controller on a pty for "
-                    "users without hardware.")
+        description="Execute plan.json on a robot of GRBL 1.1 boards (hardware/*.yaml). Shows "
+                    "the G-code and the travel, asks for confirmation, runs the plan's "
+                    "quasi-static sub-steps one at a time on every board and logs every line "
+                    "to one JSONL file. Ctrl-C stops every board (feed hold, then soft reset). "
+                    "--simulator runs simulated GRBL boards on ptys for users without hardware.")
     p.add_argument("plan", nargs="?", type=Path, help="plan.json (drake_cath.plan/1)")
     where = p.add_mutually_exclusive_group()
-    where.add_argument("--port", help="serial port or pyserial URL, e.g. /dev/ttyACM0")
+    where.add_argument("--port", action="append", metavar="[BOARD=]PORT",
+                       help="serial port or pyserial URL, e.g. /dev/ttyACM0; a robot of several "
+                            "boards takes one per board: --port wire=/dev/ttyACM0 --port "
+                            "catheter=/dev/ttyACM1")
     where.add_argument("--simulator", action="store_true",
-                       help="run against a SimulatedGrblController (a simulator, not the "
-                            "robot) loaded with the mechanism's settings")
+                       help="run against one SimulatedGrblController per board (a simulator, "
+                            "not the robot) loaded with its settings file")
     p.add_argument("--baud", type=int, default=115200)
-    p.add_argument("--mechanism", default=DEFAULT_MECHANISM, help="mechanism YAML")
+    p.add_argument("--robot", help="robot YAML (default: the robot the plan was planned for, "
+                                   f"else {DEFAULT_ROBOT})")
     p.add_argument("--yes", action="store_true",
                    help="answer yes to every confirmation (read the G-code first)")
     p.add_argument("--dry-run", action="store_true", help="print the G-code only; no port")
+    p.add_argument("--allow-unreached", action="store_true",
+                   help="execute a plan whose result.reached is false (it ends beside the goal)")
     p.add_argument("--log", type=Path, help="JSONL run log (default: beside the plan)")
     p.add_argument("--resume", type=Path, metavar="LOG",
-                   help="continue an interrupted run from the last acknowledged step in LOG")
+                   help="continue an interrupted run from the last finished sub-step in LOG")
     p.add_argument("--rezeroed", action="store_true",
                    help="with --resume: the robot was put back at V(0); restart from there")
     p.add_argument("--check-settings", action="store_true",
-                   help="compare the controller's $$ with the settings file, then stop")
+                   help="compare every board's $$ with its settings file, then stop")
     p.add_argument("--apply-settings", action="store_true",
-                   help="write the settings that differ from the settings file")
+                   help="write the settings that differ from the settings files")
     p.add_argument("--insertion-feed", type=float, metavar="MM_PER_MIN",
-                   help="insertion speed (default and limit in the mechanism YAML)")
+                   help="insertion speed (default and limit in the robot YAML)")
     p.add_argument("--rotation-feed", type=float, metavar="DEG_PER_MIN",
-                   help="rotation speed (default and limit in the mechanism YAML)")
+                   help="rotation speed (default and limit in the robot YAML)")
     p.add_argument("--character-counting", action="store_true",
-                   help="stream by character counting instead of send-response")
+                   help="send each sub-step's two lines at once instead of send-response")
     p.add_argument("--banner-timeout", type=float, metavar="S",
                    help="wait this long for the GRBL banner before a soft reset (default 2.5 s,"
                         " an Uno's boot after the port opens; 0.3 s with --simulator)")
+    p.add_argument("--ack-margin", type=float, default=DEFAULT_ACK_MARGIN_S, metavar="S",
+                   help="seconds added to every acknowledgement wait: a line's ok within "
+                        "S + 5 s, a sub-step's G4 P0 within twice its estimated time + S "
+                        f"(default {DEFAULT_ACK_MARGIN_S:g}; raise it for a slow controller)")
     p.add_argument("--simulator-time-scale", type=float, default=0.1, metavar="F",
                    help="simulator wall seconds per simulated second (0.1: ten times faster)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    mechanism = load_mechanism(args.mechanism)
     settings_only = args.check_settings or (args.apply_settings and args.plan is None)
     if args.plan is None and not settings_only:
         raise DrakeCathError("give a plan.json to execute, or --check-settings / "
@@ -72,74 +84,140 @@ def run(args) -> int:
     if args.resume is not None and (args.plan is None or args.check_settings):
         raise DrakeCathError("--resume LOG needs the plan.json of that run (and no "
                              "--check-settings).")
+    plan = read_plan(args.plan) if args.plan is not None else None
+    robot = load_checked_robot(args.robot or _planned_robot_path(plan) or DEFAULT_ROBOT)
     program = None
-    if args.plan is not None and not args.check_settings:
-        plan = read_plan(args.plan)
-        program = build_program(plan, mechanism, insertion_feed_mm_min=args.insertion_feed,
-                                rotation_feed_deg_min=args.rotation_feed)
+    if plan is not None and not args.check_settings:
+        check_plan_for_robot(plan, robot, args.plan)
+        program = build_program(plan, robot, feeds={"insertion": args.insertion_feed,
+                                                    "rotation": args.rotation_feed})
         if args.dry_run:
             sys.stdout.write(program.text(f"{args.plan} (dry run)"))
             return 0
+        if not plan.result.get("reached", False) and not args.allow_unreached:
+            raise PlanRefused(f"{args.plan} did not reach its goal ({_miss(plan)}); executing "
+                              "it drives the tools to where the planner stopped, not to the "
+                              "target. Replan, or pass --allow-unreached to run it anyway.")
     if not (args.port or args.simulator):
-        raise DrakeCathError("give --port PORT (e.g. /dev/ttyACM0) or --simulator.")
+        raise DrakeCathError("give --port PORT (e.g. /dev/ttyACM0; one BOARD=PORT per board "
+                             "for a robot of several boards) or --simulator.")
+    ports = None if args.simulator else parse_ports(args.port, robot)
     resume = None
     if args.resume is not None:
         resume = resume_state(read_log(args.resume))
         if resume.plan_sha256 not in (None, file_sha256(args.plan)):
             raise PlanRefused(f"{args.resume} logs a different plan than {args.plan}; resume "
                               "with the plan file of that run.")
-        logged = resume.stage_position_at_start_mm
-        if logged is not None and logged != mechanism.insertion.stage_position_at_start_mm:
-            raise PlanRefused(f"{args.resume} ran with the carriage at {logged} mm at V(0), "
-                              f"{args.mechanism} says "
-                              f"{mechanism.insertion.stage_position_at_start_mm} mm.")
+        if resume.robot_sha256 not in (None, robot.sha256()):
+            raise PlanRefused(f"{args.resume} ran with another version of {robot.path} (its "
+                              "sha256 differs); resume with the robot file of that run.")
     if program is not None:
         _show_program(program, args)
     confirm = _confirmer(args.yes)
-    if program is not None and not confirm(f"Execute {program.num_steps} plan steps on "
-                                           f"{'the SIMULATOR' if args.simulator else args.port}?"):
+    target = "the SIMULATED boards" if args.simulator else ", ".join(
+        f"{n}={p}" for n, p in ports.items())
+    if program is not None and not confirm(f"Execute {program.num_steps} plan steps "
+                                           f"({program.num_moves} sub-steps) on {target}?"):
         raise PlanRefused("not confirmed; nothing was sent.")
-    log_path = args.log or args.resume or _default_log(args.plan)
-    with open_session(mechanism, log_path, port=None if args.simulator else args.port,
-                      baud=args.baud, banner_timeout_s=args.banner_timeout or None,
+    log_path = args.log or args.resume or default_log(args.plan)
+    with open_session(robot, log_path, ports=ports, baud=args.baud,
+                      banner_timeout_s=args.banner_timeout or None,
                       simulator_time_scale=args.simulator_time_scale,
+                      ack_margin_s=args.ack_margin,
                       plan=str(args.plan) if args.plan else None,
                       plan_sha256=file_sha256(args.plan) if args.plan else None,
-                      stage_position_at_start_mm=mechanism.insertion.stage_position_at_start_mm,
                       resume_of=str(args.resume) if args.resume else None,
                       argv=sys.argv[1:]) as session:
         if args.check_settings or args.apply_settings:
-            status = _settings(session.client, mechanism, args.apply_settings, confirm)
+            status = _settings(session, args.apply_settings, confirm)
             if program is None:
                 return status
-        return _execute(program, session.client, session.log, resume, args, confirm, log_path)
+        return _execute(program, session, resume, args, confirm, log_path)
 
 
-def _execute(program, client, log, resume, args, confirm, log_path) -> int:
+def _planned_robot_path(plan):
+    record = (plan.extra.get("robot") if plan is not None else None) or {}
+    return resolve_robot_path(record["file"]) if record.get("file") else None
+
+
+def check_plan_for_robot(plan, robot, plan_path):
+    """A plan that records its robot runs only on that robot (by name and degrees of
+    freedom); a plan without a record runs if it moves only the robot's degrees of freedom
+    (build_program checks)."""
+    record = plan.extra.get("robot")
+    if not record:
+        return
+    planned = [tuple(d) for d in record.get("dofs", [])]
+    if record.get("name") == robot.name and planned == robot.dofs():
+        if record.get("sha256") not in (None, robot.sha256()):
+            print(f"note: {robot.path} changed since {plan_path} was planned (sha256 differs); "
+                  "its degrees of freedom are the same.", file=sys.stderr)
+        return
+    dofs = ", ".join(f"{t} {d}" for t, d in planned)
+    raise PlanRefused(
+        f"{plan_path} was planned for the robot '{record.get('name')}' ({dofs}), not "
+        f"'{robot.name}' ({robot.path}). Plan for this robot: set `robot: {robot.path}` in "
+        f"the scenario (paths are relative to the scenario file), or run `drake-cath plan "
+        f"--scenario SCENARIO --robot {robot.path} --out DIR`; or execute with --robot "
+        f"{record.get('file')}.")
+
+
+def parse_ports(values: list[str], robot) -> dict[str, str]:
+    names = [c.name for c in robot.controllers]
+    if len(values) == 1 and "=" not in values[0] and len(names) == 1:
+        return {names[0]: values[0]}
+    ports = {}
+    for value in values:
+        name, sep, port = value.partition("=")
+        if not sep or name not in names:
+            raise DrakeCathError(f"--port {value}: the robot {robot.name} has boards {names}; "
+                                 "give --port BOARD=PORT for each.")
+        ports[name] = port
+    if sorted(ports) != sorted(names):
+        raise DrakeCathError(f"the robot {robot.name} has boards {names}; give --port "
+                             f"BOARD=PORT for each (got {sorted(ports)}).")
+    return ports
+
+
+def _miss(plan) -> str:
+    result = plan.result
+    text = f"result.reached is false; the tip ends {result.get('tip_error_mm')} mm from the " \
+           f"target"
+    tolerance = (plan.goal or {}).get("tolerance_mm")
+    if tolerance is not None:
+        text += f", outside the {tolerance} mm goal"
+    if result.get("stop_reason"):
+        text += f" ({result['stop_reason']})"
+    return text
+
+
+def _execute(program, session, resume, args, confirm, log_path) -> int:
     console = Console(stderr=True)
-    hint = (f"Resume: drake-cath execute {args.plan} "
-            f"{'--simulator' if args.simulator else '--port ' + args.port} --resume {log_path}")
+    where = "--simulator" if args.simulator else " ".join(f"--port {n}={p}" for n, p in
+                                                         session.ports.items())
+    hint = f"Resume: drake-cath execute {args.plan} {where} --resume {log_path}"
+    if args.robot:
+        hint += f" --robot {args.robot}"
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                   TextColumn("{task.fields[where]}"), TimeElapsedColumn(), console=console,
                   transient=False) as progress:
-        task = progress.add_task("plan steps", total=program.num_steps, where="")
+        task = progress.add_task("sub-steps", total=program.num_moves, where="")
 
-        def on_status(status):
-            progress.update(task, where=f"{status.state} MPos X={status.mpos[0]:.3f} "
-                                        f"Y={status.mpos[1]:.2f}")
+        def on_status(board, status):
+            progress.update(task, where=f"[{board}] {status.state}")
 
-        def on_step(move, status):
-            progress.update(task, completed=move.step, where=f"step {move.step} done X="
-                                                             f"{move.x_mm:.3f} Y={move.y_deg:.2f}")
+        def on_move(move, statuses):
+            progress.update(task, completed=move.index, where=f"{move.label} done")
 
-        plan_run = PlanRun(program, client, log, character_counting=args.character_counting,
-                           on_step=on_step, on_status=on_status)
+        plan_run = PlanRun(program, session.clients, session.log,
+                           character_counting=args.character_counting,
+                           ack_margin_s=args.ack_margin, on_move=on_move, on_status=on_status)
         plan_run.require_settings()
         first = plan_run.prepare(resume, args.rezeroed, confirm)
         progress.update(task, completed=first - 1)
         started = time.monotonic()
         try:
-            status = plan_run.run(first)
+            plan_run.run(first)
         except ExecutionInterrupted as e:
             progress.stop()
             print(f"drake-cath execute: {e} {_resume_hint(hint, log_path)}", file=sys.stderr)
@@ -147,11 +225,15 @@ def _execute(program, client, log, resume, args, confirm, log_path) -> int:
         except ActuationError as e:
             e.args = (f"{e} {_resume_hint(hint, log_path)}",)
             raise
-    wpos = client.work_position(status)
-    x, y = program.target(program.num_steps)
-    print(f"done: plan steps {first}..{program.num_steps} in {time.monotonic() - started:.1f} s; "
-          f"final X={wpos[0]:.4f} mm (plan {x:.4f}), Y={wpos[1]:.3f} deg (plan {y:.3f}); "
-          f"tool insertion {program.start_insertion_mm + wpos[0]:.3f} mm; log {log_path}")
+    final = program.target(program.num_moves)
+    reached = []
+    for c in program.robot.controllers:
+        here = plan_run.final_wpos[c.name]
+        reached.append(f"[{c.name}] " + " ".join(
+            f"{a.grbl_axis}={v:.4f} (plan {t:.4f})" for a, v, t in
+            zip(c.axes, here, final[c.name])))
+    print(f"done: sub-steps {first}..{program.num_moves} in {time.monotonic() - started:.1f} s; "
+          f"final {', '.join(reached)}; log {log_path}")
     return 0
 
 
@@ -161,40 +243,42 @@ def _resume_hint(hint: str, log_path) -> str:
         "" if state.position_known else " (after putting the robot back at V(0))")
 
 
-def _settings(client, mechanism, apply: bool, confirm) -> int:
-    wanted = mechanism.grbl_settings()
-    comments = read_settings_comments(mechanism.settings_path())
-    actual = client.read_settings()
-    mismatches = settings_mismatches(wanted, actual)
-    if not mismatches:
-        print(f"settings match {mechanism.settings_path()} ({len(wanted)} checked)")
-        return 0
-    print(f"{len(mismatches)} setting(s) differ from {mechanism.settings_path()}:")
-    for n, w, a in mismatches:
-        print(f"  ${n}: controller {'absent' if a is None else a}, file {format_setting(w)}"
-              f"  ({comments.get(n, '')})")
-    if not apply:
-        print("write them with: drake-cath execute --apply-settings --port PORT")
-        return 1
-    if not confirm(f"Write {len(mismatches)} setting(s) to the controller's EEPROM?"):
-        raise PlanRefused("settings not written (not confirmed).")
-    for n, w, _ in mismatches:
-        client.write_setting(n, format_setting(w))
-    left = settings_mismatches(wanted, client.read_settings())
-    if left:
-        raise ActuationError(f"the controller did not take settings {[n for n, _, _ in left]}: "
-                             "check that it is Idle and runs GRBL 1.1.")
-    print(f"wrote {len(mismatches)} setting(s); the controller now matches the file")
-    return 0
+def _settings(session, apply: bool, confirm) -> int:
+    robot, status = session.robot, 0
+    for c in robot.controllers:
+        client = session.clients[c.name]
+        path = robot.settings_path(c)
+        wanted = controller_settings(robot, c)
+        comments = read_settings_comments(path)
+        mismatches = settings_mismatches(wanted, client.read_settings())
+        if not mismatches:
+            print(f"board '{c.name}': settings match {path} ({len(wanted)} checked)")
+            continue
+        print(f"board '{c.name}': {len(mismatches)} setting(s) differ from {path}:")
+        for n, w, a in mismatches:
+            print(f"  ${n}: controller {'absent' if a is None else a}, file {format_setting(w)}"
+                  f"  ({comments.get(n, '')})")
+        if not apply:
+            print("write them with: drake-cath execute --apply-settings --port ...")
+            status = 1
+            continue
+        if not confirm(f"Write {len(mismatches)} setting(s) to board '{c.name}''s EEPROM?"):
+            raise PlanRefused("settings not written (not confirmed).")
+        for n, w, _ in mismatches:
+            client.write_setting(n, format_setting(w))
+        left = settings_mismatches(wanted, client.read_settings())
+        if left:
+            raise ActuationError(f"board '{c.name}' did not take settings "
+                                 f"{[n for n, _, _ in left]}: check that it is Idle and runs "
+                                 "GRBL 1.1.")
+        print(f"board '{c.name}': wrote {len(mismatches)} setting(s); it now matches the file")
+    return status
 
 
 def _show_program(program, args):
     sys.stdout.write(program.text(str(args.plan)))
-    lo, hi = program.stage_range_mm()
-    rlo, rhi = program.rotation_range_deg()
-    travel = program.mechanism.insertion.stage_travel_mm
-    print(f"stage travel used: {lo:.3f}..{hi:.3f} mm of 0..{travel:.0f} mm; rotation "
-          f"{rlo:.2f}..{rhi:.2f} deg; about {program.duration_s():.0f} s of motion")
+    print(f"{program.num_steps} plan steps, {program.num_moves} sub-steps, about "
+          f"{program.duration_s():.0f} s of motion")
 
 
 def _confirmer(yes: bool):
@@ -209,8 +293,16 @@ def _confirmer(yes: bool):
     return confirm
 
 
-def _default_log(plan_path: Path | None) -> Path:
+def user_log_dir() -> Path:
+    """Where logs of runs without a plan go: $XDG_DATA_HOME/drake_cath/logs."""
+    base = os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share"
+    return Path(base) / "drake_cath" / "logs"
+
+
+def default_log(plan_path: Path | None) -> Path:
+    """Beside the plan; without a plan (settings only) in the user's data folder, never in
+    the current directory."""
     stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%SZ")
-    base = plan_path.parent if plan_path else Path("out")
+    base = plan_path.parent if plan_path else user_log_dir()
     stem = plan_path.stem if plan_path else "settings"
     return base / f"{stem}-run-{stamp}.jsonl"

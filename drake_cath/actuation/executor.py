@@ -1,10 +1,16 @@
-"""Runs a checked G-code Program on a connected GRBL client: settings check, zeroing or
-resuming, one plan step at a time, and a safe stop on every fault.
+"""Runs a checked G-code Program on a robot's connected GRBL boards: settings check, zeroing or
+resuming, one quasi-static sub-step at a time on every board, and a safe stop of every board
+on any fault.
 
-Safe stop: `!` feed hold, wait for Hold:0 (decelerated and stopped), then 0x18 soft reset to
-flush anything buffered. GRBL 1.1 keeps its step count across a reset made in Hold:0, so the
-position stays known; a reset while still moving raises ALARM:3 and the position is lost.
-Only lines of the Program are ever sent (plus `$`/`G10 L20` bookkeeping, never motion).
+A sub-step's lines go to every board that moves in it, then each board's `G4 P0` is awaited
+together; the next sub-step starts only when every board has answered (its motion finished,
+Idle), so the boards follow the modelled path and not another between the same end points.
+
+Safe stop: `!` feed hold on every board, wait for each to stop (Hold:0), then 0x18 soft reset
+on every board to flush anything buffered. GRBL 1.1 keeps its step count across a reset made
+in Hold:0, so the position stays known; a reset while still moving raises ALARM:3 and the
+position is lost. Only lines of the Program are ever sent (plus `$`/`G10 L20` bookkeeping,
+never motion).
 """
 
 import contextlib
@@ -14,12 +20,14 @@ import threading
 import time
 from typing import Callable
 
-from drake_cath.actuation.gcode import POSTAMBLE, PREAMBLE, SYNC, Program
+from drake_cath.actuation.gcode import POSTAMBLE, PREAMBLE, SYNC, Move, Program
 from drake_cath.actuation.grbl_client import GrblClient, GrblStatus
-from drake_cath.actuation.grbl_codes import (ExecutionInterrupted, GrblAlarm,
+from drake_cath.actuation.grbl_codes import (ExecutionInterrupted, GrblAlarm, GrblError,
                                              GrblPortLost, GrblTimeout, PlanRefused)
-from drake_cath.actuation.mechanism import format_setting, settings_mismatches
+from drake_cath.actuation.grbl_settings import (controller_settings, format_setting,
+                                                settings_mismatches)
 from drake_cath.actuation.run_log import ResumeState, RunLog
+from drake_cath.actuation.session import DEFAULT_ACK_MARGIN_S
 from drake_cath.core.errors import ActuationError
 
 REPORT_PRECISION = 1e-3  # GRBL reports positions with 3 decimals
@@ -30,266 +38,365 @@ Confirm = Callable[[str], bool]
 class StopReport:
     reason: str
     position_known: bool
-    wpos: tuple[float, float] | None
-    state: str
+    wpos: dict[str, tuple[float, ...] | None]  # per board; None where unknown
+    states: dict[str, str]
 
 
 class PlanRun:
-    """One execution session of `program` over `client`, logged to `log`."""
+    """One execution session of `program` over one client per board, logged to `log`."""
 
-    def __init__(self, program: Program, client: GrblClient, log: RunLog, *,
+    def __init__(self, program: Program, clients: dict[str, GrblClient], log: RunLog, *,
                  character_counting: bool = False, poll_status_s: float = 0.2,
-                 on_step: Callable | None = None, on_status: Callable | None = None):
-        self.program, self.client, self.log = program, client, log
+                 ack_margin_s: float = DEFAULT_ACK_MARGIN_S, on_move: Callable | None = None,
+                 on_status: Callable | None = None):
+        self.program, self.clients, self.log = program, clients, log
+        self.robot = program.robot
         self.character_counting = character_counting
         self.poll_status_s = poll_status_s
-        self.on_step = on_step or (lambda move, status: None)
-        self.on_status = on_status
-        ins, rot = program.mechanism.insertion, program.mechanism.rotation
-        self.tolerance = (0.5 * REPORT_PRECISION + 0.5 * ins.resolution_mm,
-                          0.5 * REPORT_PRECISION + 0.5 * rot.resolution_deg)
-        self.last_done_step = 0
-        self._allowed = program.allowed_motion_lines() | set(PREAMBLE) | set(POSTAMBLE) | {SYNC}
+        self.ack_margin_s = ack_margin_s
+        self.on_move = on_move or (lambda move, statuses: None)
+        self.on_status = on_status or (lambda board, status: None)
+        self.tolerance = {c.name: tuple(0.5 * REPORT_PRECISION + 0.5 * a.resolution
+                                        for a in c.axes) for c in self.robot.controllers}
+        self.last_done_move = 0
+        self._allowed = {c.name: program.allowed_motion_lines(c.name) | set(PREAMBLE)
+                         | set(POSTAMBLE) | {SYNC} for c in self.robot.controllers}
+        self._move: Move | None = None
+        self.final_wpos: dict[str, list[float]] = {}  # every board's, once the plan finished
+
+    def _boards(self):
+        return [(c, self.clients[c.name]) for c in self.robot.controllers]
+
+    def _wpos(self, client: GrblClient, status: GrblStatus, controller) -> tuple[float, ...]:
+        return client.work_position(status)[:len(controller.axes)]
 
     # -- before any motion ----------------------------------------------------------------
-    def settings_mismatches(self):
-        return settings_mismatches(self.program.mechanism.grbl_settings(),
-                                   self.client.read_settings())
+    def settings_mismatches(self) -> dict[str, list]:
+        return {c.name: settings_mismatches(controller_settings(self.robot, c),
+                                            client.read_settings())
+                for c, client in self._boards()}
 
     def require_settings(self):
-        mismatches = self.settings_mismatches()
-        if mismatches:
-            listed = ", ".join(f"${n}={'absent' if a is None else a} (want {format_setting(w)})"
-                               for n, w, a in mismatches)
-            raise PlanRefused(f"the controller's settings differ from "
-                              f"{self.program.mechanism.settings_path()}: {listed}; nothing was "
-                              "moved. Write them with --apply-settings.")
+        for name, mismatches in self.settings_mismatches().items():
+            if mismatches:
+                listed = ", ".join(f"${n}={'absent' if a is None else a} (want "
+                                   f"{format_setting(w)})" for n, w, a in mismatches)
+                controller = next(c for c in self.robot.controllers if c.name == name)
+                raise PlanRefused(f"board '{name}': the controller's settings differ from "
+                                  f"{self.robot.settings_path(controller)}: {listed}; nothing "
+                                  "was moved. Write them with --apply-settings.")
 
     def prepare(self, resume: ResumeState | None, rezeroed: bool, confirm: Confirm) -> int:
-        """Sets or checks the work origin; returns the first plan step to execute."""
-        p, mech = self.program, self.program.mechanism
-        status = self.client.status()
-        if status.state not in ("Idle", "Alarm"):
-            raise PlanRefused(f"the controller is in state {status.state}, not Idle: something "
-                              "else may be driving it. Stop it (reset or power-cycle) first; "
-                              "nothing was sent.")
-        v0 = (f"tool {p.tool_index + 1} '{p.tool_name}' inserted {p.start_insertion_mm:.3f} mm "
-              f"and turned {p.start_rotation_deg:.2f} deg from its bend reference, carriage at "
-              f"{mech.insertion.stage_position_at_start_mm:.1f} mm")
+        """Sets or checks every board's work origin; returns the first move to execute."""
+        p = self.program
+        statuses = {}
+        for c, client in self._boards():
+            statuses[c.name] = client.status()
+            if statuses[c.name].state not in ("Idle", "Alarm"):
+                raise PlanRefused(f"board '{c.name}' is in state {statuses[c.name].state}, not "
+                                  "Idle: something else may be driving it. Stop it (reset or "
+                                  "power-cycle) first; nothing was sent.")
+        v0 = "; ".join(f"{name} inserted {ins:.3f} mm and turned {rot:.2f} deg from its bend "
+                       "reference" for name, ins, rot in
+                       zip(p.tool_names, p.start_insertion_mm, p.start_rotation_deg)
+                       if name in self.robot.tools()) + \
+            "; every carriage at its start mark (" + ", ".join(
+                f"[{c.name}] {a.grbl_axis} {a.position_at_start:.1f} mm"
+                for c, a in self.robot.axes() if a.dof == "insertion") + ")"
         if resume is not None and resume.completed:
             raise PlanRefused("the log shows this plan already finished; start a new run "
                               "without --resume.")
-        fresh = resume is None or resume.last_done_step is None
+        fresh = resume is None or resume.last_done_move is None
         if fresh or rezeroed or not resume.position_known:
             if not fresh and not rezeroed:
                 raise PlanRefused(
                     f"the log shows the position was lost ({resume.stop_reason or 'the run '
-                    'ended while moving'}) after step {resume.last_done_step}: put the robot back "
-                    f"at V(0) ({v0}) and rerun with --resume LOG --rezeroed; the plan then "
+                    'ended while moving'}) after sub-step {resume.last_done_move}: put the robot "
+                    f"back at V(0) ({v0}) and rerun with --resume LOG --rezeroed; the plan then "
                     "restarts from V(0).")
-            if not confirm(f"Is the robot at V(0): {v0}? This becomes the work origin "
-                           "(G10 L20 P1 X0 Y0)."):
+            if not confirm(f"Is the robot at V(0): {v0}? This becomes every board's work "
+                           "origin (G10 L20 P1)."):
                 raise PlanRefused("not confirmed that the robot is at V(0); nothing was moved.")
-            self._unlock_if_alarm(status)
-            self._send_setup(list(PREAMBLE) + ["G10 L20 P1 X0 Y0"])
+            for c, client in self._boards():
+                self._unlock_if_alarm(client, statuses[c.name])
+                self._send_setup(client, list(PREAMBLE) + [p.zero_line(c)])
             self.log.write("zero", durable=True)
-            self.last_done_step = 0
+            self.last_done_move = 0
             return 1
-        first = resume.last_done_step + 1
-        self._check_on_path(resume.wpos, resume.last_done_step)
-        here = self.client.work_position(status)[:2]
-        if self._matches(here, resume.wpos):
-            question = (f"Resume at plan step {first} of {p.num_steps} from X={here[0]:.4f} mm, "
-                        f"Y={here[1]:.2f} deg (as logged)?")
-            if not confirm(question):
+        first = resume.last_done_move + 1
+        logged = resume.wpos or p.target(0)
+        self._check_on_path(logged, resume.last_done_move)
+        here = {c.name: self._wpos(client, statuses[c.name], c) for c, client in self._boards()}
+        if all(self._matches(c.name, here[c.name], logged[c.name])
+               for c in self.robot.controllers):
+            move = p.moves[first - 1]
+            if not confirm(f"Resume at {move.label} of {p.num_steps} from {_positions(here)} "
+                           "(as logged)?"):
                 raise PlanRefused("resume not confirmed; nothing was moved.")
-            self._unlock_if_alarm(status)
-            self._send_setup(list(PREAMBLE))
+            for c, client in self._boards():
+                self._unlock_if_alarm(client, statuses[c.name])
+                self._send_setup(client, list(PREAMBLE))
         else:
-            question = (f"The controller reports X={here[0]:.4f} mm, Y={here[1]:.2f} deg but the "
-                        f"log's last position is X={resume.wpos[0]:.4f} mm, Y={resume.wpos[1]:.2f}"
-                        " deg (a board resets when its port opens). Has the stage NOT moved "
-                        "since the stop? The log's position then becomes the work position.")
+            question = (f"The boards report {_positions(here)} but the log's last position is "
+                        f"{_positions(logged)} (a board resets when its port opens). Has the "
+                        "robot NOT moved since the stop? The log's positions then become the "
+                        "work positions.")
             if not confirm(question):
                 raise PlanRefused("position not confirmed: re-zero at V(0) and rerun with "
                                   "--resume LOG --rezeroed.")
-            self._unlock_if_alarm(status)
-            x, y = resume.wpos
-            self._send_setup(list(PREAMBLE) + [f"G10 L20 P1 X{x:.4f} Y{y:.4f}"])
-            self.log.write("position_set", wpos=[x, y], durable=True)
-        self.last_done_step = resume.last_done_step
+            for c, client in self._boards():
+                self._unlock_if_alarm(client, statuses[c.name])
+                words = " ".join(f"{a.grbl_axis}{v:.4f}" for a, v in zip(c.axes, logged[c.name]))
+                self._send_setup(client, list(PREAMBLE) + [f"G10 L20 P1 {words}"])
+            self.log.write("position_set", wpos=logged, durable=True)
+        self.last_done_move = resume.last_done_move
         return first
 
-    def _unlock_if_alarm(self, status: GrblStatus):
+    @staticmethod
+    def _unlock_if_alarm(client: GrblClient, status: GrblStatus):
         if status.state == "Alarm":
-            self.client.unlock()
+            client.unlock()
 
-    def _send_setup(self, lines):
+    @staticmethod
+    def _send_setup(client: GrblClient, lines):
         for line in lines:
-            self.client.send(line)
-        self.client.refresh_work_offset()
+            client.send(line)
+        client.refresh_work_offset()
 
-    def _matches(self, a, b) -> bool:
-        return all(abs(u - v) <= t for u, v, t in zip(a, b, self.tolerance))
+    def _matches(self, board: str, a, b) -> bool:
+        return all(abs(u - v) <= t for u, v, t in zip(a, b, self.tolerance[board]))
 
-    def _check_on_path(self, wpos, last_done: int):
-        """A logged stop position must lie on the segment to the next step (a feed hold
-        decelerates along the path, each axis within a microstep of the straight line), or
-        resuming would be a move outside the plan."""
-        ins, rot = self.program.mechanism.insertion, self.program.mechanism.rotation
-        tolerance = (REPORT_PRECISION + ins.resolution_mm, REPORT_PRECISION + rot.resolution_deg)
+    def _check_on_path(self, wpos: dict, last_done: int):
+        """A logged stop position must lie, board by board, on the straight segment to the
+        next sub-step (a feed hold decelerates each board along its path, each axis within a
+        microstep of the line), or resuming would be a move outside the plan. Boards are
+        clocked apart, so a stop can catch one further along its segment than another (as
+        their start within a sub-step differs by a line's round trip); each then resumes
+        along its own segment."""
         a = self.program.target(last_done)
-        b = self.program.target(min(last_done + 1, self.program.num_steps))
-        lo, hi = 0.0, 1.0  # the path parameters s at which each axis is within tolerance
-        for w, ai, bi, t in zip(wpos, a, b, tolerance):
-            d = bi - ai
-            if d == 0.0:
-                if abs(w - ai) > t:
-                    lo, hi = 1.0, 0.0
-                continue
-            s1, s2 = sorted(((w - ai - t) / d, (w - ai + t) / d))
-            lo, hi = max(lo, s1), min(hi, s2)
-        if lo > hi:
-            raise PlanRefused(f"the logged position X={wpos[0]:.4f}, Y={wpos[1]:.2f} is not on "
-                              f"the plan's path between steps {last_done} and {last_done + 1}; "
-                              "re-zero at V(0) and rerun with --resume LOG --rezeroed.")
+        b = self.program.target(min(last_done + 1, self.program.num_moves))
+        for c in self.robot.controllers:
+            lo, hi = 0.0, 1.0  # the path parameters s at which each axis is within tolerance
+            for w, ai, bi, axis in zip(wpos[c.name], a[c.name], b[c.name], c.axes):
+                t = REPORT_PRECISION + axis.resolution
+                d = bi - ai
+                if d == 0.0:
+                    if abs(w - ai) > t:
+                        lo, hi = 1.0, 0.0
+                    continue
+                s1, s2 = sorted(((w - ai - t) / d, (w - ai + t) / d))
+                lo, hi = max(lo, s1), min(hi, s2)
+            if lo > hi:
+                raise PlanRefused(f"the logged position of board '{c.name}' "
+                                  f"{_axes(c, wpos[c.name])} is not on the plan's path between "
+                                  f"sub-steps {last_done} and {last_done + 1}; re-zero at V(0) "
+                                  "and rerun with --resume LOG --rezeroed.")
 
     # -- motion -----------------------------------------------------------------------------
-    def run(self, first_step: int, last_step: int | None = None) -> GrblStatus:
-        """Executes plan steps first_step..last_step; stops the robot safely on any fault."""
-        last_step = self.program.num_steps if last_step is None else last_step
+    def run(self, first_move: int, last_move: int | None = None):
+        """Executes moves first_move..last_move; stops every board safely on any fault."""
+        last_move = self.program.num_moves if last_move is None else last_move
         try:
             with _first_sigint_only():
-                return self._run_steps(first_step, last_step)
+                self._run_moves(first_move, last_move)
         except KeyboardInterrupt:
             with _sigint_deferred():
-                stop = self.safe_stop("interrupted by Ctrl-C")
-            raise ExecutionInterrupted(self._stopped_message(stop, "Ctrl-C: feed hold, then "
-                                                                   "soft reset")) from None
+                stop = self.stop_all("interrupted by Ctrl-C")
+            raise ExecutionInterrupted(self._stopped("Ctrl-C: feed hold, then soft reset", stop)
+                                       ) from None
         except GrblAlarm as e:
-            e.step = self.log.step
-            stop = self._after_alarm(e)
-            e.args = (f"{e} {self._where(stop)}",)
+            board = getattr(e, "board", None)
+            stop = self.stop_all(f"ALARM:{e.code} on board '{board}'", alarm=(board, e))
+            e.args = (self._stopped(str(e), stop, board),)
             raise
         except GrblPortLost as e:
-            self.log.write("stop", durable=True, reason=f"port lost: {e}", position_known=False,
-                           wpos=None, message=str(e))
-            raise GrblPortLost(
-                f"{str(e).rstrip('.')} during plan step {self.log.step}: the controller may have "
-                "finished, stopped or lost power in that move; look at the robot and power it "
-                f"down if it still moves. Last acknowledged step {self.last_done_step}; the "
-                "position is unknown: put the robot back at V(0) and rerun with --resume LOG "
-                "--rezeroed on the reconnected port.") from None
+            board = getattr(e, "board", None)
+            stop = self.stop_all(f"port lost on board '{board}': {e}", lost=board)
+            raise GrblPortLost(self._stopped(
+                f"{str(e).rstrip('.')}; that board may have finished, stopped or lost power in "
+                "this move: look at it and power it down if it still moves", stop, board)
+            ) from None
         except ActuationError as e:  # error:N, a timeout, a position mismatch, a refusal
-            stop = self.safe_stop(str(e))
-            e.args = (f"{e} The robot is stopped. {self._where(stop)}",)
+            board = getattr(e, "board", None)
+            stop = self.stop_all(str(e))
+            e.args = (self._stopped(str(e), stop, board),)
             raise
 
-    def _run_steps(self, first_step: int, last_step: int) -> GrblStatus:
-        status = self.client.status()
-        for move in self.program.moves[first_step - 1:last_step]:
+    def _run_moves(self, first_move: int, last_move: int):
+        for move in self.program.moves[first_move - 1:last_move]:
+            self._move = move
             self.log.step = move.step
-            self.log.write("step_start", target=[move.x_mm, move.y_deg])
-            self._send_step(move)
-            status = self.client.status()
-            wpos = self.client.work_position(status)[:2]
-            if not self._matches(wpos, (move.x_mm, move.y_deg)):
-                raise ActuationError(
-                    f"after step {move.step} the controller is at X={wpos[0]:.4f} mm, "
-                    f"Y={wpos[1]:.3f} deg instead of X={move.x_mm:.4f}, Y={move.y_deg:.3f}: "
-                    "check $100/$101 and the wiring.")
-            self.log.write("step_done", wpos=list(wpos), mpos=list(status.mpos[:2]),
-                           durable=True)
-            self.last_done_step = move.step
-            self.on_step(move, status)
+            self.log.write("step_start", move=move.index, substep=move.substep,
+                           target={b.controller: list(b.position) for b in move.boards})
+            self._execute(move)
+            statuses = {}
+            for c, client in self._boards():
+                statuses[c.name] = _on_board(c.name, client.status)
+                wpos = self._wpos(client, statuses[c.name], c)
+                target = move.board(c.name).position
+                if not self._matches(c.name, wpos, target):
+                    error = ActuationError(
+                        f"after {move.label} the board is at {_axes(c, wpos)} instead of "
+                        f"{_axes(c, target)}: check $100-$102 and the wiring.")
+                    error.board = c.name
+                    raise error
+            self.log.write("step_done", move=move.index, substep=move.substep, durable=True,
+                           wpos={c.name: list(self._wpos(client, statuses[c.name], c))
+                                 for c, client in self._boards()},
+                           mpos={name: list(s.mpos) for name, s in statuses.items()})
+            self.last_done_move = move.index
+            self.on_move(move, statuses)
+        self._move = None
         self.log.step = None
-        if last_step == self.program.num_steps:
-            for line in POSTAMBLE:
-                self.client.send(line)
-            self.log.write("complete", wpos=list(self.client.work_position(status)[:2]),
-                           durable=True)
-        return status
+        if last_move == self.program.num_moves:
+            for c, client in self._boards():
+                for line in POSTAMBLE:
+                    _on_board(c.name, client.send, line)
+            self.final_wpos = {c.name: list(client.work_position()[:len(c.axes)])
+                               for c, client in self._boards()}
+            self.log.write("complete", wpos=self.final_wpos, durable=True)
 
-    def _send_step(self, move):
-        for line in move.lines:
-            if line not in self._allowed:
-                raise PlanRefused(f"refusing to send '{line}': it is not in the plan.")
-        timeout = 2.0 * move.duration_s + 5.0
-        if self.character_counting:
-            self.client.stream(list(move.lines), character_counting=True, timeout_s=timeout,
-                               poll_status_s=self.poll_status_s, on_status=self.on_status)
-            return
-        for line in move.lines:
-            poll = self.poll_status_s if line == SYNC else 0.0
-            self.client.send(line, timeout_s=timeout, poll_status_s=poll,
-                             on_status=self.on_status)
+    def _execute(self, move: Move):
+        """Each moving board's motion line, then every board's G4 P0 awaited together."""
+        moving = [(b, self.clients[b.controller]) for b in move.boards if b.lines]
+        for b, _ in moving:
+            for line in b.lines:
+                if line not in self._allowed[b.controller]:
+                    raise PlanRefused(f"refusing to send '{line}' to board '{b.controller}': "
+                                      "it is not in the plan.")
+        timeout = 2.0 * move.duration_s + self.ack_margin_s
+        pending = {}
+        for b, client in moving:
+            if self.character_counting:  # both lines at once, within GRBL's 128-byte buffer
+                _on_board(b.controller, client.write_line, b.motion_line)
+                pending[b.controller] = [b.motion_line, SYNC]
+            else:
+                _on_board(b.controller, client.send, b.motion_line, timeout_s=timeout)
+                pending[b.controller] = [SYNC]
+        for b, client in moving:
+            _on_board(b.controller, client.write_line, SYNC)
+        deadline = time.monotonic() + timeout
+        next_poll = time.monotonic() + self.poll_status_s
+        while pending:
+            for name in list(pending):
+                client = self.clients[name]
+                while pending[name] and _on_board(name, client.poll_response, pending[name][0]):
+                    pending[name].pop(0)
+                if not pending[name]:
+                    del pending[name]
+            now = time.monotonic()
+            if pending and now > deadline:
+                error = GrblTimeout(f"no answer to '{SYNC}' within {timeout:.1f} s (2 x the "
+                                    f"estimated {move.duration_s:.1f} s + --ack-margin "
+                                    f"{self.ack_margin_s:g} s)")
+                error.board = sorted(pending)[0]
+                raise error
+            if pending and now >= next_poll:
+                for name in pending:
+                    client = self.clients[name]
+                    _on_board(name, client.realtime, b"?")
+                    if client.last_status is not None:
+                        self.on_status(name, client.last_status)
+                next_poll = now + self.poll_status_s
+            time.sleep(0.005)
 
     # -- stopping ---------------------------------------------------------------------------
-    def safe_stop(self, reason: str) -> StopReport:
-        """Feed hold until Hold:0, then soft reset; logs where the robot stopped."""
-        try:
-            status = self.client.status()
-            hold_complete = status.is_stopped
-            if not hold_complete:
-                self.client.feed_hold()
-                deadline = time.monotonic() + self._deceleration_bound_s()
-                while time.monotonic() < deadline:
-                    status = self.client.status()
-                    if status.is_stopped:
-                        hold_complete = True
+    def stop_all(self, reason: str, *, alarm: tuple | None = None, lost: str | None = None
+                 ) -> StopReport:
+        """Feed hold on every board, wait until each has stopped, then a soft reset on every
+        board; logs where each stopped. A board in alarm has stopped itself (its reset clears
+        the lock-up); a board whose port is lost cannot be reached."""
+        alarm_board, alarm_error = alarm if alarm else (None, None)
+        unknown = {lost} if lost else set()
+        held = {}
+        for c, client in self._boards():
+            if c.name in unknown or c.name == alarm_board:
+                continue
+            try:
+                status = client.status()
+                held[c.name] = status.is_stopped
+                if not status.is_stopped:
+                    client.feed_hold()
+            except (GrblPortLost, GrblTimeout):
+                unknown.add(c.name)
+        deadline = time.monotonic() + self._deceleration_bound_s()
+        for name in [n for n, done in held.items() if not done and n not in unknown]:
+            while time.monotonic() < deadline:
+                try:
+                    if self.clients[name].status().is_stopped:
+                        held[name] = True
                         break
-                    time.sleep(0.02)
-            alarms = self.client.soft_reset()
-            status = self.client.status()
-        except (GrblPortLost, GrblTimeout) as e:
-            self.log.write("stop", durable=True, reason=f"{reason}; then {e}",
-                           position_known=False, wpos=None, message=str(e))
-            return StopReport(reason, False, None, "unknown")
-        known = hold_complete and 3 not in alarms
-        wpos = self.client.work_position(status)[:2]
-        self.log.write("stop", durable=True, reason=reason, position_known=known,
-                       wpos=list(wpos), state=status.state, alarms=alarms)
-        return StopReport(reason, known, wpos, status.state)
-
-    def _after_alarm(self, alarm: GrblAlarm) -> StopReport:
-        """GRBL already stopped itself; a reset clears a critical alarm's lock-up."""
-        try:
-            self.client.soft_reset()
-            status = self.client.status()
-            wpos = self.client.work_position(status)[:2]
-        except (GrblPortLost, GrblTimeout):
-            status, wpos = None, None
-        known = alarm.position_retained and wpos is not None
-        self.log.write("stop", durable=True, reason=f"ALARM:{alarm.code}", position_known=known,
-                       wpos=list(wpos) if wpos else None, message=str(alarm))
-        return StopReport(f"ALARM:{alarm.code}", known, wpos, status.state if status else "?")
+                except (GrblPortLost, GrblTimeout):
+                    unknown.add(name)
+                    break
+                time.sleep(0.02)
+        wpos, states, known = {}, {}, {}
+        for c, client in self._boards():
+            if c.name in unknown:
+                wpos[c.name], states[c.name], known[c.name] = None, "unknown", False
+                continue
+            try:
+                alarms = client.soft_reset()
+                status = client.status()
+            except (GrblPortLost, GrblTimeout):
+                wpos[c.name], states[c.name], known[c.name] = None, "unknown", False
+                continue
+            wpos[c.name] = self._wpos(client, status, c)
+            states[c.name] = status.state
+            if c.name == alarm_board:
+                known[c.name] = alarm_error.position_retained
+            else:
+                known[c.name] = held.get(c.name, False) and 3 not in alarms
+        position_known = all(known.values())
+        self.log.write("stop", durable=True, reason=reason, position_known=position_known,
+                       wpos={n: list(w) if w is not None else None for n, w in wpos.items()},
+                       boards={n: {"state": states[n], "position_known": known[n]}
+                               for n in wpos})
+        return StopReport(reason, position_known, wpos, states)
 
     def _deceleration_bound_s(self) -> float:
-        ins, rot = self.program.mechanism.insertion, self.program.mechanism.rotation
-        return 2.0 + max(ins.max_feed_mm_min / 60 / ins.acceleration_mm_s2,
-                         rot.max_feed_deg_min / 60 / rot.acceleration_deg_s2)
+        return 2.0 + max(a.max_feed_per_min / 60 / a.acceleration_per_s2
+                         for _, a in self.robot.axes())
 
-    def _where(self, stop: StopReport) -> str:
-        p = self.program
-        done = self.last_done_step
-        text = f"Last acknowledged step {done} of {p.num_steps}"
+    def _stopped(self, what: str, stop: StopReport, board: str | None = None) -> str:
+        """One line: in which plan step, on which board, what happened, that every board is
+        stopped, and where."""
+        where = [self._move.label] if self._move is not None else []
+        where += [f"board '{board}'"] if board else []
+        p, done = self.program, self.last_done_move
+        text = (", ".join(where) + ": " if where else "") + \
+            f"{what.rstrip('.')}. Every board is stopped. "
         if done:
             m = p.moves[done - 1]
-            text += (f" (M={m.segments}, insertion {m.plan_insertion_mm:.3f} mm, rotation "
-                     f"{m.plan_rotation_deg:.2f} deg)")
-        if stop.wpos is None:
-            return text + "; the robot's position is unknown."
-        x, y = stop.wpos
-        where = (f"; the robot is at X={x:.4f} mm, Y={y:.2f} deg from V(0) (tool insertion "
-                 f"{p.start_insertion_mm + x:.3f} mm, rotation {p.start_rotation_deg + y:.2f} deg,"
-                 f" carriage at {p.mechanism.insertion.stage_position_at_start_mm + x:.3f} mm), "
-                 f"controller {stop.state}")
+            text += f"Last finished: {m.label} of {p.num_steps}"
+        else:
+            text += "Nothing finished since V(0)"
+        positions = [f"[{c.name}] " + (_axes(c, stop.wpos[c.name]) + f" {stop.states[c.name]}"
+                                       if stop.wpos[c.name] is not None else "unknown")
+                     for c in self.robot.controllers]
+        text += "; positions from V(0): " + ", ".join(positions)
         if not stop.position_known:
-            where += ", but that position is NOT trustworthy (lost steps are likely)"
-        return text + where + "."
+            text += "; the position is NOT trustworthy (lost steps are likely): put the robot " \
+                    "back at V(0) and resume with --rezeroed"
+        return text + "."
 
-    def _stopped_message(self, stop: StopReport, what: str) -> str:
-        return f"{what} during plan step {self.log.step}. The robot is stopped. {self._where(stop)}"
+
+def _on_board(name: str, call, *args, **kwargs):
+    """`call` on board `name`; an error raised says which board."""
+    try:
+        return call(*args, **kwargs)
+    except ActuationError as e:
+        e.board = name
+        raise
+
+
+def _axes(controller, values) -> str:
+    return " ".join(f"{a.grbl_axis}={v:.4f}" for a, v in zip(controller.axes, values))
+
+
+def _positions(wpos: dict) -> str:
+    return ", ".join(f"[{name}] " + " ".join(f"{v:.4f}" for v in values)
+                     for name, values in wpos.items())
 
 
 @contextlib.contextmanager

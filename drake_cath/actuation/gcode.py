@@ -1,20 +1,22 @@
-"""Plan -> G-code for the actuator, with every host-side safety check done before anything is sent.
+"""Plan -> G-code for a robot's boards, with every host-side safety check done before anything
+is sent.
 
-X is the actuated tool's insertion and Y its rotation, both absolute work coordinates
-relative to the plan's V(0): the operator zeroes the robot with the tool at V(0)
-(`G10 L20 P1 X0 Y0`). Insertion is δ = M·l from each step's segment count and the plan's
-`segment_length_mm`. Targets are quantised to whole motor microsteps, so what GRBL runs is
-exactly what the checks saw. Each plan step is one bounded `G93` inverse-time move (X and
-Y together, finishing in a known time) followed by `G4 P0`, which GRBL answers only once the
-motion has finished.
+Each board's axes are absolute work coordinates relative to the plan's V(0): the operator
+zeroes the robot with the tools at V(0) (`G10 L20 P1 X0 Y0 ...` on every board). A plan step
+runs as the quasi-static sub-steps the statics solved through (core.substeps: at most one
+segment and 10° per tool apart), in the same order; a sub-step is one `G93` inverse-time move
+per board that moves, all with the same duration, each followed by `G4 P0`, which GRBL
+answers only once its motion has finished. Insertion is δ = M·l; targets are quantised to
+whole motor microsteps, so what GRBL runs is exactly what the checks saw.
 """
 
 import dataclasses
 import math
 
 from drake_cath.actuation.grbl_codes import PlanRefused
-from drake_cath.actuation.mechanism import Mechanism
 from drake_cath.core.plan_file import Plan
+from drake_cath.core.robot import INSERTION, ROTATION, Axis, Controller, Robot
+from drake_cath.core.substeps import quasi_static_substeps
 
 PREAMBLE = ("G21", "G90", "G93")  # mm, absolute, inverse-time feed
 POSTAMBLE = ("G94",)  # back to units/min feed for manual jogging
@@ -22,89 +24,121 @@ SYNC = "G4 P0"
 
 
 @dataclasses.dataclass(frozen=True)
-class StepMove:
-    step: int  # plan step index, 1..N (step 0 is V(0))
-    segments: int  # M of the actuated tool
-    plan_insertion_mm: float  # δ = M·l
-    plan_rotation_deg: float
-    x_steps: int  # target in motor microsteps from V(0)
-    y_steps: int
-    x_mm: float  # quantised targets, work coordinates
-    y_deg: float
-    dx_mm: float  # change from the previous step's target
-    dy_deg: float
-    inverse_time_per_min: float  # G93 F word; 0 when the step does not move
-    duration_s: float  # including acceleration ramps
-    lines: tuple[str, ...]
+class BoardMove:
+    controller: str
+    steps: tuple[int, ...]  # target in motor microsteps from V(0), one per axis of the board
+    position: tuple[float, ...]  # the quantised target, work coordinates
+    delta: tuple[float, ...]  # change from the previous sub-step's target
+    lines: tuple[str, ...]  # (G1 ..., G4 P0), or () when this board does not move
 
     @property
     def motion_line(self) -> str | None:
-        return self.lines[0] if len(self.lines) > 1 else None
+        return self.lines[0] if self.lines else None
+
+
+@dataclasses.dataclass(frozen=True)
+class Move:
+    """One quasi-static sub-step of a plan step, on every board."""
+    index: int  # 1..N in execution order (0 is V(0))
+    step: int  # plan step, 1..num_steps
+    substep: int  # 1..substeps
+    substeps: int
+    segments: tuple[int, ...]  # the model's configuration after it, every plan tool
+    rotation_deg: tuple[float, ...]
+    boards: tuple[BoardMove, ...]  # in the robot's controller order
+    inverse_time_per_min: float  # G93 F word; 0 when nothing moves
+    duration_s: float  # including acceleration ramps
+
+    def board(self, name: str) -> BoardMove:
+        return next(b for b in self.boards if b.controller == name)
+
+    @property
+    def label(self) -> str:
+        return f"plan step {self.step} (sub-step {self.substep}/{self.substeps})"
 
 
 @dataclasses.dataclass
 class Program:
-    mechanism: Mechanism
-    tool_index: int
-    tool_name: str
-    start_insertion_mm: float
-    start_rotation_deg: float
-    moves: list[StepMove]
+    robot: Robot
+    tool_names: list[str]
+    start_insertion_mm: list[float]  # every plan tool's V(0)
+    start_rotation_deg: list[float]
+    moves: list[Move]
     preamble: tuple[str, ...] = PREAMBLE
     postamble: tuple[str, ...] = POSTAMBLE
 
     @property
-    def num_steps(self) -> int:
+    def num_moves(self) -> int:
         return len(self.moves)
 
-    def target(self, step: int) -> tuple[float, float]:
-        """(x mm, y deg) work position after plan step `step` (0 is V(0))."""
-        if step == 0:
-            return 0.0, 0.0
-        move = self.moves[step - 1]
-        return move.x_mm, move.y_deg
+    @property
+    def num_steps(self) -> int:
+        return self.moves[-1].step if self.moves else 0
 
-    def stage_range_mm(self) -> tuple[float, float]:
-        x0 = self.mechanism.insertion.stage_position_at_start_mm
-        xs = [0.0] + [m.x_mm for m in self.moves]
-        return x0 + min(xs), x0 + max(xs)
+    def target(self, index: int) -> dict[str, tuple[float, ...]]:
+        """Every board's work position after move `index` (0 is V(0))."""
+        if index == 0:
+            return {c.name: (0.0,) * len(c.axes) for c in self.robot.controllers}
+        return {b.controller: b.position for b in self.moves[index - 1].boards}
 
-    def rotation_range_deg(self) -> tuple[float, float]:
-        ys = [0.0] + [m.y_deg for m in self.moves]
-        return min(ys), max(ys)
+    def last_move_of_step(self, step: int) -> int:
+        """The index of plan step `step`'s last sub-step (0 for V(0))."""
+        return max((m.index for m in self.moves if m.step <= step), default=0)
 
-    def duration_s(self, first_step: int = 1) -> float:
-        return sum(m.duration_s for m in self.moves[first_step - 1:])
+    def zero_line(self, controller: Controller) -> str:
+        return "G10 L20 P1 " + " ".join(f"{a.grbl_axis}0" for a in controller.axes)
 
-    def allowed_motion_lines(self) -> set[str]:
-        return {m.motion_line for m in self.moves if m.motion_line}
+    def axis_ranges(self) -> list[tuple[Controller, Axis, float, float]]:
+        """(board, axis, lowest, highest) work position over the program; a stage's carriage
+        positions are these plus its position_at_start."""
+        out = []
+        for c in self.robot.controllers:
+            for i, a in enumerate(c.axes):
+                values = [0.0] + [m.board(c.name).position[i] for m in self.moves]
+                out.append((c, a, min(values), max(values)))
+        return out
+
+    def duration_s(self, first_move: int = 1) -> float:
+        return sum(m.duration_s for m in self.moves[first_move - 1:])
+
+    def allowed_motion_lines(self, controller: str) -> set[str]:
+        return {m.board(controller).motion_line for m in self.moves
+                if m.board(controller).motion_line}
 
     def text(self, title: str = "") -> str:
-        """A commented G-code program (what `--dry-run` prints)."""
-        mech, ins, rot = self.mechanism, self.mechanism.insertion, self.mechanism.rotation
-        final_x, final_y = self.target(self.num_steps)
-        last = self.moves[-1] if self.moves else None
-        plan_x = last.plan_insertion_mm - self.start_insertion_mm if last else 0.0
-        plan_y = last.plan_rotation_deg - self.start_rotation_deg if last else 0.0
-        lo, hi = self.stage_range_mm()
+        """A commented G-code listing, every board's lines in the order they are sent (what
+        `--dry-run` prints); `[board]` in a comment says which board a line goes to."""
+        robot = self.robot
         out = [f"; drake_cath execute {title}".rstrip(),
-               f"; mechanism {mech.name}: X = insertion of tool {self.tool_index + 1} "
-               f"'{self.tool_name}' from V(0) in mm, Y = its rotation from V(0) in degrees",
-               f"; zero at V(0): insertion {self.start_insertion_mm:.3f} mm, rotation "
-               f"{self.start_rotation_deg:.2f} deg, carriage at "
-               f"{ins.stage_position_at_start_mm:.1f} mm (the executor then sends "
-               "G10 L20 P1 X0 Y0)",
-               f"; resolution X {ins.resolution_mm:.7f} mm, Y {rot.resolution_deg:.4f} deg; "
-               f"stage travel used {lo:.3f}..{hi:.3f} of 0..{ins.stage_travel_mm:.0f} mm",
-               f"; totals: X {final_x:.4f} mm (plan {plan_x:.4f}), Y {final_y:.3f} deg (plan "
-               f"{plan_y:.3f}); {self.num_steps} steps, about {self.duration_s():.0f} s"]
-        out += list(self.preamble)
+               f"; robot {robot.name}: {len(robot.controllers)} board(s), positions from V(0) "
+               "(mm, deg)"]
+        for c in robot.controllers:
+            for a in c.axes:
+                j = self.tool_names.index(a.tool)
+                start = (f"V(0) {self.start_insertion_mm[j]:.3f} mm inserted, carriage at "
+                         f"{a.position_at_start:.1f} mm" if a.dof == INSERTION else
+                         f"V(0) turned {self.start_rotation_deg[j]:.2f} deg")
+                out.append(f"; [{c.name}] {a.grbl_axis} = {a.tool} {a.dof} ({start}; "
+                           f"resolution {a.resolution:.7g} {a.unit})")
+        for c, a, lo, hi in self.axis_ranges():
+            limit = (f"stage {a.position_at_start + lo:.3f}..{a.position_at_start + hi:.3f} of "
+                     f"0..{a.travel:.0f} mm" if a.dof == INSERTION
+                     else f"{lo:.2f}..{hi:.2f} deg of +/-{a.travel:.0f}")
+            out.append(f"; [{c.name}] {a.grbl_axis} range {limit}")
+        out.append(f"; {self.num_steps} plan steps in {self.num_moves} sub-steps, about "
+                   f"{self.duration_s():.0f} s; each sub-step finishes on every board (G4 P0) "
+                   "before the next starts")
+        for c in robot.controllers:
+            out += [f"{line} ; [{c.name}]" for line in (*self.preamble, self.zero_line(c))]
         for m in self.moves:
-            note = (f"step {m.step}: M={m.segments}, insertion {m.plan_insertion_mm:.3f} mm, "
-                    f"rotation {m.plan_rotation_deg:.2f} deg")
-            for line in m.lines:
-                out.append(f"{line} ; {note}" if line != SYNC else f"{line} ; step {m.step} done")
-        out += list(self.postamble)
+            config = ", ".join(f"{name} M={s} {r:.2f} deg" for name, s, r in
+                               zip(self.tool_names, m.segments, m.rotation_deg))
+            for b in m.boards:
+                for line in b.lines:
+                    out.append(f"{line} ; [{b.controller}] {m.label}"
+                               + (f": {config}" if line != SYNC else " done"))
+        for c in robot.controllers:
+            out += [f"{line} ; [{c.name}]" for line in self.postamble]
         return "\n".join(out) + "\n"
 
 
@@ -123,110 +157,148 @@ def axis_time_s(distance: float, feed_per_min: float, acceleration_per_s2: float
     return 2.0 * math.sqrt(distance / acceleration_per_s2)
 
 
-def build_program(plan: Plan, mechanism: Mechanism, *, insertion_feed_mm_min: float | None = None,
-                  rotation_feed_deg_min: float | None = None) -> Program:
-    """The G-code for `plan`, or PlanRefused naming the first step that breaks a limit."""
-    ins, rot = mechanism.insertion, mechanism.rotation
-    feed_x = ins.feed_mm_min if insertion_feed_mm_min is None else insertion_feed_mm_min
-    feed_y = rot.feed_deg_min if rotation_feed_deg_min is None else rotation_feed_deg_min
-    if not 0 < feed_x <= ins.max_feed_mm_min:
-        raise PlanRefused(f"insertion feed {feed_x} mm/min is outside 0..{ins.max_feed_mm_min} "
-                          f"mm/min (max_feed_mm_min in {mechanism.path}); choose a lower feed.")
-    if not 0 < feed_y <= rot.max_feed_deg_min:
-        raise PlanRefused(f"rotation feed {feed_y} deg/min is outside 0..{rot.max_feed_deg_min} "
-                          f"deg/min (max_feed_deg_min in {mechanism.path}); choose a lower feed.")
-    for axis, feed, steps_per_unit in (("X", feed_x, ins.steps_per_mm),
-                                       ("Y", feed_y, rot.steps_per_deg)):
-        if feed / 60.0 * steps_per_unit > mechanism.max_step_rate_hz:
-            raise PlanRefused(f"{axis} feed {feed}/min needs {feed / 60 * steps_per_unit:.0f} "
-                              f"step/s, above GRBL's {mechanism.max_step_rate_hz:.0f}; lower it.")
-    tool = mechanism.actuated_tool_index
+def build_program(plan: Plan, robot: Robot, *, feeds: dict[str, float] | None = None
+                  ) -> Program:
+    """The G-code for `plan` on `robot`, or PlanRefused naming the first step that breaks a
+    limit. `feeds` overrides the execution feed per kind ({"insertion": mm/min, "rotation":
+    deg/min}), within each axis's max feed."""
     names = plan.tool_names
-    if not 0 <= tool < len(names):
-        raise PlanRefused(f"the mechanism drives plan tool {tool + 1} but the plan has "
-                          f"{len(names)} tool(s) {names}; fix actuated_tool_index in "
-                          f"{mechanism.path}.")
-    _check_unactuated_tools_fixed(plan, tool)
+    missing = [t for t in robot.tools() if t not in names]
+    if missing:
+        raise PlanRefused(f"the robot {robot.name} ({robot.path}) drives {missing}, which the "
+                          f"plan's tools {names} do not include; plan for this robot "
+                          "(drake-cath plan --robot).")
+    axes = robot.axes()
+    feed = {}
+    for c, a in axes:
+        f = (feeds or {}).get(a.dof) or a.feed_per_min
+        if not 0 < f <= a.max_feed_per_min:
+            raise PlanRefused(f"{a.dof} feed {f}/min for [{c.name}] {a.grbl_axis} is outside "
+                              f"0..{a.max_feed_per_min} (max_feed_per_min in {robot.path}); "
+                              "choose a lower feed.")
+        if f / 60.0 * a.steps_per_unit > c.max_step_rate_hz:
+            raise PlanRefused(f"[{c.name}] {a.grbl_axis} feed {f}/min needs "
+                              f"{f / 60 * a.steps_per_unit:.0f} step/s, above GRBL's "
+                              f"{c.max_step_rate_hz:.0f}; lower it.")
+        feed[(c.name, a.grbl_axis)] = f
+    _check_undriven_fixed(plan, robot)
     l = plan.segment_length_mm
-    first = plan.steps[0]
-    start_ins = first.segments[tool] * l
-    start_rot = float(first.rotation_deg[tool])
-    moves, prev_x, prev_y = [], 0, 0
     for k, step in enumerate(plan.steps):
-        segments = int(step.segments[tool])
-        insertion = segments * l
-        if abs(insertion - step.insertion_mm[tool]) > 1e-6:
-            raise PlanRefused(f"plan step {k}: insertion_mm {step.insertion_mm[tool]} of tool "
-                              f"'{names[tool]}' is not M·l = {segments} x {l} = {insertion} mm; "
-                              "the plan file is inconsistent, replan.")
-        x_steps = round((insertion - start_ins) * ins.steps_per_mm)
-        y_steps = round((step.rotation_deg[tool] - start_rot) * rot.steps_per_deg)
-        x_mm, y_deg = x_steps / ins.steps_per_mm, y_steps / rot.steps_per_deg
-        _check_quantisation(k, x_mm, insertion - start_ins, ins.resolution_mm, "X", "mm")
-        _check_quantisation(k, y_deg, step.rotation_deg[tool] - start_rot, rot.resolution_deg,
-                            "Y", "deg")
-        stage = ins.stage_position_at_start_mm + x_mm
-        if not -1e-9 <= stage <= ins.stage_travel_mm + 1e-9:
+        for j, name in enumerate(names):
+            if abs(step.segments[j] * l - step.insertion_mm[j]) > 1e-6:
+                raise PlanRefused(f"plan step {k}: insertion_mm {step.insertion_mm[j]} of tool "
+                                  f"'{name}' is not M·l = {step.segments[j]} x {l} mm; the plan "
+                                  "file is inconsistent, replan.")
+    first = plan.steps[0]
+    start_ins = [m * l for m in first.segments]
+    start_rot = [float(r) for r in first.rotation_deg]
+    segments, rotations_rad = plan.controls()
+    previous = {c.name: (0,) * len(c.axes) for c in robot.controllers}
+    step_start = dict(previous)
+    moves = []
+    for k in range(1, len(plan.steps)):
+        substeps = quasi_static_substeps(segments[k - 1], rotations_rad[k - 1], segments[k],
+                                         rotations_rad[k])
+        for s, (m_s, t_s) in enumerate(substeps, start=1):
+            last = s == len(substeps)
+            rotation_deg = [float(r) for r in plan.steps[k].rotation_deg] if last else \
+                [math.degrees(t) for t in t_s]
+            m_s = [int(m) for m in m_s]
+            boards = {}
+            for c in robot.controllers:
+                boards[c.name] = [_quantise(k, c, a, names, m_s, rotation_deg, l, start_ins,
+                                            start_rot, robot) for a in c.axes]
+            moves.append(_move(len(moves) + 1, k, s, len(substeps), m_s, rotation_deg, boards,
+                               previous, feed, robot))
+            previous = {name: tuple(n for n, _ in targets) for name, targets in boards.items()}
+        _check_step_size(k, robot, step_start, previous)
+        step_start = previous
+    return Program(robot=robot, tool_names=list(names), start_insertion_mm=start_ins,
+                   start_rotation_deg=start_rot, moves=moves)
+
+
+def _quantise(k, c: Controller, a: Axis, names, segments, rotation_deg, l, start_ins, start_rot,
+              robot) -> tuple[int, float]:
+    """(microsteps, position) of axis `a` at a sub-step of plan step k, checked against its
+    travel."""
+    j = names.index(a.tool)
+    value = segments[j] * l - start_ins[j] if a.dof == INSERTION else \
+        rotation_deg[j] - start_rot[j]
+    steps = round(value * a.steps_per_unit)
+    position = steps / a.steps_per_unit
+    if abs(position - value) > 0.5 * a.resolution + 1e-9:
+        raise PlanRefused(f"plan step {k}: [{c.name}] {a.grbl_axis} {position} is not within "
+                          f"half a microstep of {value} (internal error).")
+    if a.dof == INSERTION:
+        stage = a.position_at_start + position
+        if not -1e-9 <= stage <= a.travel + 1e-9:
             raise PlanRefused(
-                f"plan step {k} puts the stage carriage at {stage:.3f} mm (insertion "
-                f"{insertion:.3f} mm = {segments} x {l} mm, V(0) at {start_ins:.3f} mm with the "
-                f"carriage at {ins.stage_position_at_start_mm:.1f} mm), outside its "
-                f"0..{ins.stage_travel_mm:.0f} mm travel; refused before any motion. Replan "
-                "within the travel or change stage_position_at_start_mm.")
-        if abs(y_deg) > rot.rotation_limit_deg + 1e-9:
-            raise PlanRefused(f"plan step {k} rotates tool '{names[tool]}' {y_deg:.2f} deg from "
-                              f"V(0), beyond the +/-{rot.rotation_limit_deg:.0f} deg limit "
-                              f"(rotation_limit_deg in {mechanism.path}); refused.")
-        if k == 0:
-            continue
-        dx, dy = x_mm - prev_x / ins.steps_per_mm, y_deg - prev_y / rot.steps_per_deg
-        if abs(dx) > ins.max_step_mm + 1e-9 or abs(dy) > rot.max_step_deg + 1e-9:
-            raise PlanRefused(f"plan step {k} jumps {dx:+.3f} mm / {dy:+.2f} deg, more than the "
-                              f"{ins.max_step_mm} mm / {rot.max_step_deg} deg allowed per step "
-                              f"(max_step_* in {mechanism.path}); refine the plan.")
-        moves.append(_step_move(k, segments, insertion, float(step.rotation_deg[tool]), x_steps,
-                                y_steps, x_mm, y_deg, dx, dy, feed_x, feed_y, mechanism))
-        prev_x, prev_y = x_steps, y_steps
-    return Program(mechanism=mechanism, tool_index=tool, tool_name=names[tool],
-                   start_insertion_mm=start_ins, start_rotation_deg=start_rot, moves=moves)
+                f"plan step {k} puts [{c.name}] {a.grbl_axis}'s carriage ({a.tool} insertion) at "
+                f"{stage:.3f} mm (insertion {segments[j] * l:.3f} mm, V(0) at "
+                f"{start_ins[j]:.3f} mm with the carriage at {a.position_at_start:.1f} mm), "
+                f"outside its 0..{a.travel:.0f} mm travel; refused before any motion. Replan "
+                "within the travel or change position_at_start.")
+    elif abs(position) > a.travel + 1e-9:
+        raise PlanRefused(f"plan step {k} turns {a.tool} {position:.2f} deg from V(0), beyond "
+                          f"[{c.name}] {a.grbl_axis}'s +/-{a.travel:.0f} deg (travel in "
+                          f"{robot.path}); refused.")
+    return steps, position
 
 
-def _step_move(k, segments, insertion, rotation, x_steps, y_steps, x_mm, y_deg, dx, dy,
-               feed_x, feed_y, mechanism) -> StepMove:
-    ins, rot = mechanism.insertion, mechanism.rotation
-    if dx == 0.0 and dy == 0.0:
-        return StepMove(k, segments, insertion, rotation, x_steps, y_steps, x_mm, y_deg, 0.0,
-                        0.0, 0.0, 0.0, (SYNC,))
-    minutes = max(abs(dx) / feed_x, abs(dy) / feed_y)
-    # Round the inverse time down: the move gets slightly longer, never faster.
-    inverse_time = math.floor(1e3 / minutes) / 1e3 if minutes < 1e3 else 1e-3
-    rate_x, rate_y = abs(dx) * inverse_time, abs(dy) * inverse_time
-    if rate_x > ins.max_feed_mm_min + 1e-9 or rate_y > rot.max_feed_deg_min + 1e-9:
-        raise PlanRefused(f"plan step {k} would run at {rate_x:.1f} mm/min, {rate_y:.1f} "
-                          "deg/min, above the mechanism's max feeds; refused.")
-    duration = max(axis_time_s(abs(dx), max(rate_x, 1e-9), ins.acceleration_mm_s2),
-                   axis_time_s(abs(dy), max(rate_y, 1e-9), rot.acceleration_deg_s2))
-    line = f"G1 X{format_number(x_mm)} Y{format_number(y_deg)} F{format_number(inverse_time)}"
-    return StepMove(k, segments, insertion, rotation, x_steps, y_steps, x_mm, y_deg, dx, dy,
-                    inverse_time, duration, (line, SYNC))
+def _move(index, k, s, n, segments, rotation_deg, boards, previous, feed, robot) -> Move:
+    minutes, deltas = 0.0, {}
+    for c in robot.controllers:
+        deltas[c.name] = tuple((steps - before) / a.steps_per_unit for a, (steps, _), before in
+                               zip(c.axes, boards[c.name], previous[c.name]))
+        for a, d in zip(c.axes, deltas[c.name]):
+            minutes = max(minutes, abs(d) / feed[(c.name, a.grbl_axis)])
+    inverse_time, duration = 0.0, 0.0
+    if minutes > 0.0:
+        # Round the inverse time down: the move gets slightly longer, never faster.
+        inverse_time = math.floor(1e3 / minutes) / 1e3 if minutes < 1e3 else 1e-3
+    out = []
+    for c in robot.controllers:
+        targets, delta = boards[c.name], deltas[c.name]
+        lines = ()
+        if any(d != 0.0 for d in delta):
+            for a, d in zip(c.axes, delta):
+                rate = abs(d) * inverse_time
+                if rate > a.max_feed_per_min + 1e-9:
+                    raise PlanRefused(f"plan step {k} would run [{c.name}] {a.grbl_axis} at "
+                                      f"{rate:.1f}/min, above its max feed; refused.")
+                duration = max(duration, axis_time_s(abs(d), max(rate, 1e-9),
+                                                     a.acceleration_per_s2))
+            words = " ".join(f"{a.grbl_axis}{format_number(p)}" for a, (_, p) in
+                             zip(c.axes, targets))
+            lines = (f"G1 {words} F{format_number(inverse_time)}", SYNC)
+        out.append(BoardMove(c.name, tuple(n for n, _ in targets),
+                             tuple(p for _, p in targets), delta, lines))
+    return Move(index, k, s, n, tuple(segments), tuple(rotation_deg), tuple(out), inverse_time,
+                duration)
 
 
-def _check_unactuated_tools_fixed(plan: Plan, tool: int):
+def _check_step_size(k, robot: Robot, before, after):
+    for c in robot.controllers:
+        for a, b0, b1 in zip(c.axes, before[c.name], after[c.name]):
+            jump = (b1 - b0) / a.steps_per_unit
+            if abs(jump) > a.max_step + 1e-9:
+                raise PlanRefused(f"plan step {k} moves {a.tool} {a.dof} by {jump:+.3f} "
+                                  f"{a.unit}, more than the {a.max_step} {a.unit} allowed per "
+                                  f"step ([{c.name}] {a.grbl_axis} max_step in {robot.path}); "
+                                  "refine the plan.")
+
+
+def _check_undriven_fixed(plan: Plan, robot: Robot):
     first = plan.steps[0]
     for k, step in enumerate(plan.steps):
         for j, name in enumerate(plan.tool_names):
-            if j == tool:
-                continue
-            if (step.segments[j] != first.segments[j]
-                    or abs(step.rotation_deg[j] - first.rotation_deg[j]) > 1e-9):
+            for dof, was, now in ((INSERTION, first.segments[j], step.segments[j]),
+                                  (ROTATION, first.rotation_deg[j], step.rotation_deg[j])):
+                if robot.drives(name, dof) or abs(now - was) <= 1e-9:
+                    continue
+                unit = "segments" if dof == INSERTION else "deg"
                 raise PlanRefused(
-                    f"plan step {k} moves tool {j + 1} '{name}' (segments {first.segments[j]} -> "
-                    f"{step.segments[j]}, rotation {first.rotation_deg[j]} -> "
-                    f"{step.rotation_deg[j]} deg), but this robot drives only tool {tool + 1} "
-                    f"'{plan.tool_names[tool]}'; replan with '{name}' held fixed.")
-
-
-def _check_quantisation(k, quantised, wanted, resolution, axis, unit):
-    if abs(quantised - wanted) > 0.5 * resolution + 1e-9:
-        raise PlanRefused(f"plan step {k}: {axis} {quantised} {unit} is not within half a "
-                          f"microstep of the plan's {wanted} {unit} (internal error).")
+                    f"plan step {k} moves the {dof} of tool {j + 1} '{name}' ({was} -> {now} "
+                    f"{unit}), which the robot {robot.name} does not drive; plan for this "
+                    f"robot: put `robot: {robot.path}` in the scenario, or run drake-cath plan "
+                    f"--scenario SCENARIO --robot {robot.path} --out DIR.")

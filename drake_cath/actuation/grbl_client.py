@@ -268,6 +268,39 @@ class GrblClient:
             if kind == "error":
                 raise GrblError(value, line)
 
+    def write_line(self, line: str):
+        """Sends one line without waiting for its answer: take it with `poll_response`. For
+        driving several boards at once (each one's `G4 P0` pending together)."""
+        if len(line) + 1 > MAX_LINE_CHARS:
+            raise ActuationError(f"line '{line}' exceeds GRBL's {MAX_LINE_CHARS} characters "
+                                 "(internal error).")
+        self._log("tx", line)
+        self._write((line + "\n").encode("ascii"))
+
+    def poll_response(self, line: str, wait_s: float = 0.0) -> bool:
+        """True once the `ok` of `line` (sent by `write_line`) came; False if not yet. Raises
+        as `send` does on error:N, ALARM:N, a reset board or a lost port."""
+        try:
+            kind, value = self._responses.get(timeout=wait_s) if wait_s else \
+                self._responses.get_nowait()
+        except queue.Empty:
+            self._check_lost()
+            return False
+        return self._answer(kind, value, line)
+
+    def _answer(self, kind, value, line) -> bool:
+        if kind == "ok":
+            return True
+        if kind == "error":
+            raise GrblError(value, line)
+        if kind == "alarm":
+            raise GrblAlarm(value)
+        if kind == "banner":
+            raise ActuationError(f"the controller reset itself while '{line}' was pending "
+                                 f"({value}): check its power and the USB cable.")
+        self._check_lost()
+        return False
+
     def _wait_response(self, timeout_s, poll_status_s, on_status, line):
         deadline = time.monotonic() + timeout_s
         next_poll = time.monotonic() + poll_status_s if poll_status_s else float("inf")

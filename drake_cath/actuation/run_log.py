@@ -3,11 +3,13 @@ the plan step; and the state a `--resume` continues from.
 
 Each record is one JSON object per line: `t` (Unix seconds), `iso` (UTC), `kind`, `step`
 (the plan step being executed, or null before the plan), plus kind-specific fields:
-`tx` / `rx` / `rt` (`text`: a line sent, a line received, a realtime byte), `event`
-(`text`), `session` (plan, plan_sha256, mechanism, port), `zero` (work origin set at V(0)),
-`position_set` (work position set from the log), `step_start` (`target`), `step_done`
-(`wpos`, `mpos`), `stop` (`reason`, `position_known`, `wpos`, `message`), `complete`,
-`connect_failed` (`message`; nothing was sent).
+`tx` / `rx` / `rt` (`board`, `text`: a line sent, a line received, a realtime byte), `event`
+(`text`), `session` (plan, plan_sha256, robot, robot_sha256, ports), `zero` (work origin set
+at V(0) on every board), `position_set` (work positions set from the log), `step_start`
+(`move`, `substep`, `target`), `step_done` (`move`, `substep`, `wpos`, `mpos`), `stop`
+(`reason`, `position_known`, `wpos`, `boards`, `message`), `complete`, `connect_failed`
+(`message`; nothing was sent). A move is one quasi-static sub-step of a plan step on every
+board; `wpos` and `mpos` map each board's name to its axes' positions.
 Every record is flushed as written; step_done and stop are also fsync'ed, so a crash
 or a pulled cable leaves the log readable up to the last acknowledged step.
 """
@@ -45,9 +47,9 @@ class RunLog:
         if durable:
             os.fsync(self._file.fileno())
 
-    def serial_callback(self, direction: str, text: str):
-        """For GrblClient(log=...): one record per line sent or received."""
-        self.write(direction, text=text)
+    def serial_callback(self, board: str):
+        """For GrblClient(log=...): one record per line sent to or received from `board`."""
+        return lambda direction, text: self.write(direction, board=board, text=text)
 
     def close(self):
         if not self._file.closed:
@@ -76,38 +78,38 @@ def read_log(path) -> list[dict]:
 @dataclasses.dataclass
 class ResumeState:
     plan_sha256: str | None
-    stage_position_at_start_mm: float | None
-    last_done_step: int | None  # None: the origin was never set (nothing moved)
+    robot_sha256: str | None
+    last_done_move: int | None  # None: the origin was never set (nothing moved)
     position_known: bool
-    wpos: tuple[float, float] | None  # last known work position (x mm, y deg)
+    wpos: dict[str, list[float]] | None  # last known work positions per board
     completed: bool
     stop_reason: str
 
 
 def resume_state(records: list[dict]) -> ResumeState:
-    state = ResumeState(plan_sha256=None, stage_position_at_start_mm=None, last_done_step=None,
+    state = ResumeState(plan_sha256=None, robot_sha256=None, last_done_move=None,
                         position_known=True, wpos=None, completed=False, stop_reason="")
     for r in records:
         kind = r.get("kind")
         if kind == "session":
             state.plan_sha256 = r.get("plan_sha256")
-            state.stage_position_at_start_mm = r.get("stage_position_at_start_mm")
+            state.robot_sha256 = r.get("robot_sha256")
             state.completed = False
         elif kind == "zero":
-            state.last_done_step, state.position_known, state.wpos = 0, True, (0.0, 0.0)
+            state.last_done_move, state.position_known, state.wpos = 0, True, None
         elif kind == "position_set":
-            state.position_known, state.wpos = True, tuple(r["wpos"])
+            state.position_known, state.wpos = True, r["wpos"]
         elif kind == "step_start":
             state.position_known = False  # moving: unknown until done or a clean stop
         elif kind == "step_done":
-            state.last_done_step, state.position_known = r["step"], True
-            state.wpos = tuple(r["wpos"])
+            state.last_done_move, state.position_known = r["move"], True
+            state.wpos = r["wpos"]
         elif kind == "stop":
             state.position_known = bool(r.get("position_known"))
-            state.wpos = tuple(r["wpos"]) if r.get("wpos") is not None else state.wpos
+            state.wpos = r["wpos"] if r.get("position_known") else state.wpos
             state.stop_reason = r.get("reason", "")
         elif kind == "complete":
             state.completed = True
-    if state.last_done_step is None:
+    if state.last_done_move is None:
         state.position_known = True  # the origin was never set, so nothing was moved
     return state

@@ -1,8 +1,8 @@
-"""StepperDriver: the LeafSystem that executes plan steps on the GRBL robot, or on the
-simulated controller with the same ports, over a GrblSession that its caller opened (the
-session decides which, as `MakeHardwareStation`'s `hardware=True` switch does in
-`manipulation`). The work is done by PlanRun (executor.py) on the Program from gcode.py; this
-class only adapts the ports.
+"""StepperDriver: the LeafSystem that executes plan steps on a robot's GRBL boards, or on
+simulated boards with the same ports, over a GrblSession that its caller opened (the session
+decides which, as `MakeHardwareStation`'s `hardware=True` switch does in `manipulation`).
+The work is done by PlanRun (executor.py) on the Program from gcode.py, as `drake-cath
+execute` does, so both send the same lines; this class only adapts the ports.
 """
 
 import math
@@ -13,10 +13,10 @@ from pydrake.systems.framework import LeafSystem
 from drake_cath.actuation.executor import PlanRun
 from drake_cath.actuation.gcode import build_program
 from drake_cath.actuation.grbl_codes import PlanRefused
-from drake_cath.actuation.mechanism import Mechanism
 from drake_cath.actuation.session import GrblSession
 from drake_cath.core.errors import ActuationError
 from drake_cath.core.plan_file import Plan
+from drake_cath.core.robot import INSERTION, Robot
 from drake_cath.core.units import MM
 
 
@@ -32,8 +32,8 @@ def plan_configurations_m_rad(plan: Plan) -> np.ndarray:
 
 
 class StepperDriver(LeafSystem):
-    """Executes the plan's steps on the controller of `session`, one step per change of
-    `plan_step`.
+    """Executes the plan's steps on every board of `session`, one step (its quasi-static
+    sub-steps) per change of `plan_step`.
 
     .. pydrake_system::
 
@@ -47,22 +47,24 @@ class StepperDriver(LeafSystem):
 
     `configuration_m_rad` is [insertion_1 (m), rotation_1 (rad), insertion_2, ...] for every
     plan tool, innermost first, as the PlanSource outputs it, and `plan_step` a 1-vector.
-    `step_done` is the last plan step the controller finished (acknowledged by `G4 P0`; -1
-    before the run starts) and `measured_configuration_m_rad` the driven tool's insertion and
-    rotation from the controller's MPos. Both are discrete state: a Context is one run, and
-    its first update zeroes the controller at V(0), so a new Context starts a new run from
-    V(0). The driver only ever executes plan steps: a configuration that is not exactly the
-    plan's configuration at `plan_step` raises PlanRefused.
+    `step_done` is the last plan step every board finished (acknowledged by `G4 P0`; -1
+    before the run starts) and `measured_configuration_m_rad` the same layout as the input,
+    the driven degrees of freedom from the boards' positions and the others at V(0). Both are
+    discrete state: a Context is one run, and its first update zeroes every board at V(0), so
+    a new Context starts a new run from V(0). The driver only ever executes plan steps: a
+    configuration that is not exactly the plan's configuration at `plan_step` raises
+    PlanRefused.
 
-    The caller owns `session` (open, connected; see session.py) and closes it after the run.
-    On the robot (`session.hardware`) the operator puts it at V(0) before each run and says so
-    with `operator_confirmed_at_v0=True`.
+    The caller owns `session` (open, connected; see session.py) and closes it after the run;
+    the System holds no session of its own beyond the one it is given. On the robot
+    (`session.hardware`) the operator puts it at V(0) before each run and says so with
+    `operator_confirmed_at_v0=True`.
     """
 
-    def __init__(self, plan: Plan, mechanism: Mechanism, session: GrblSession, *,
+    def __init__(self, plan: Plan, robot: Robot, session: GrblSession, *,
                  operator_confirmed_at_v0: bool = False, period_s: float = 0.05):
         super().__init__()
-        self._program = build_program(plan, mechanism)  # refuses unsafe plans up front
+        self._program = build_program(plan, robot)  # refuses unsafe plans up front
         self._configurations = plan_configurations_m_rad(plan)
         self._session = session
         self._confirmed = operator_confirmed_at_v0 or not session.hardware
@@ -70,9 +72,7 @@ class StepperDriver(LeafSystem):
         self._configuration_port = self.DeclareVectorInputPort("configuration_m_rad", width)
         self._plan_step_port = self.DeclareVectorInputPort("plan_step", 1)
         self._step_done_index = self.DeclareDiscreteState(np.array([-1.0]))
-        tool = self._program.tool_index
-        self._measured_index = self.DeclareDiscreteState(
-            self._configurations[0, 2 * tool:2 * tool + 2])
+        self._measured_index = self.DeclareDiscreteState(self._configurations[0])
         self.DeclareStateOutputPort("step_done", self._step_done_index)
         self.DeclareStateOutputPort("measured_configuration_m_rad", self._measured_index)
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
@@ -93,22 +93,32 @@ class StepperDriver(LeafSystem):
                               "StepperDriver only executes plan steps.")
         if step < done:
             raise PlanRefused(f"plan step {step} after step {done}: plan steps run forward only.")
-        client = self._session.client
-        run = PlanRun(self._program, client, self._session.log)
+        session = self._session
+        run = PlanRun(self._program, session.clients, session.log,
+                      ack_margin_s=session.ack_margin_s)
         if done < 0:
             self._start_run(run)
         else:
-            run.last_done_step = done
+            run.last_done_move = self._program.last_move_of_step(done)
         if step > 0:
-            run.run(max(done, 0) + 1, step)
-        x, y = client.work_position(client.status())[:2]
+            run.run(run.last_done_move + 1, self._program.last_move_of_step(step))
         discrete_state.get_mutable_vector(self._step_done_index).SetAtIndex(0, step)
-        discrete_state.get_mutable_vector(self._measured_index).SetFromVector(
-            [(self._program.start_insertion_mm + x) * MM,
-             math.radians(self._program.start_rotation_deg + y)])
+        discrete_state.get_mutable_vector(self._measured_index).SetFromVector(self._measured())
+
+    def _measured(self) -> np.ndarray:
+        p, q = self._program, self._configurations[0].copy()
+        for c in p.robot.controllers:
+            here = self._session.clients[c.name].work_position()
+            for a, value in zip(c.axes, here):
+                j = p.tool_names.index(a.tool)
+                if a.dof == INSERTION:
+                    q[2 * j] = (p.start_insertion_mm[j] + value) * MM
+                else:
+                    q[2 * j + 1] = math.radians(p.start_rotation_deg[j] + value)
+        return q
 
     def _start_run(self, run: PlanRun):
-        """Checks the controller's settings and zeroes it at V(0)."""
+        """Checks every board's settings and zeroes it at V(0)."""
         if not self._confirmed:
             raise ActuationError("StepperDriver on the robot: put it at V(0) and pass "
                                  "operator_confirmed_at_v0=True; nothing was moved.")

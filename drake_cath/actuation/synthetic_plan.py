@@ -1,5 +1,5 @@
-"""A SYNTHETIC plan for exercising the robot and the simulator: a well-formed drake_cath.plan/1
-file whose guidewire inserts and turns in a made-up sequence. No statics or anatomy stand
+"""SYNTHETIC plans for exercising the robots and the simulator: well-formed drake_cath.plan/1
+files whose tools insert and turn in a made-up sequence. No statics or anatomy stand
 behind it (its tips are a straight line); never use it on a patient or a phantom as a route.
 """
 
@@ -38,3 +38,22 @@ def synthetic_guidewire_plan(sequence=GUIDEWIRE_SEQUENCE, catheter_segments: int
         result={"reached": False, "tip_error_mm": None, "explored": 0, "planning_s": 0.0},
         provenance={"version": "synthetic", "seed": 0, "solver": "none",
                     "note": "SYNTHETIC actuation test plan: no statics, no anatomy"})
+
+
+# (wire segments, wire deg, catheter segments, catheter deg) per step, for robots that drive
+# both tools: steps that move several degrees of freedom at once, over several sub-steps.
+TWO_TOOL_SEQUENCE = ((10, 0.0, 10, 0.0), (12, 0.0, 12, 0.0), (14, 20.0, 13, 0.0),
+                     (15, 20.0, 15, -15.0), (17, 35.0, 15, -15.0), (16, 35.0, 17, 0.0),
+                     (18, 50.0, 18, 10.0))
+
+
+def two_tool_plan(sequence=TWO_TOOL_SEQUENCE,
+                  segment_length_mm: float = SEGMENT_LENGTH_MM) -> Plan:
+    """The guidewire (tool 1) and the vertebral catheter (tool 2) both move as `sequence`."""
+    plan = synthetic_guidewire_plan([(m, r) for m, r, _, _ in sequence],
+                                    segment_length_mm=segment_length_mm)
+    plan.tools[1] = {"name": "vertebral_catheter_5f", "kind": "catheter"}
+    for step, (_, _, m, r) in zip(plan.steps, sequence):
+        step.segments[1], step.insertion_mm[1], step.rotation_deg[1] = \
+            m, m * segment_length_mm, r
+    return plan
