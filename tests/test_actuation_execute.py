@@ -453,3 +453,29 @@ def test_two_boards_ctrl_c_stops_both(four_axis, two_tool_plan_path, tmp_path):
         assert_finished(sims, four_axis, two_tool_plan_path, log)
     finally:
         close_all(sims)
+
+
+def test_a_plan_runs_on_the_robot_it_records_and_ends_at_its_totals(four_axis, tmp_path,
+                                                                     capsys):
+    """What `make demo` then `drake-cath execute out/demo/plan.json --simulator --yes` does,
+    on a small plan: no --robot (the plan's own), to the end, every board at the plan's
+    totals within one microstep and the rotation's quantisation."""
+    plan = two_tool_plan()
+    plan.extra["robot"] = four_axis.record()
+    plan.result["reached"] = True
+    path = plan.write(tmp_path / "plan.json")
+    assert main(["execute", str(path), "--simulator", "--yes", "--simulator-time-scale",
+                 str(FAST)]) == 0
+    logs = list(tmp_path.glob("plan-run-*.jsonl"))  # beside the plan
+    assert len(logs) == 1
+    complete = records(logs[0])[-1]
+    assert complete["kind"] == "complete"
+    first, last = plan.steps[0], plan.steps[-1]
+    l = plan.segment_length_mm
+    for c in four_axis.controllers:
+        for axis, here in zip(c.axes, complete["wpos"][c.name]):
+            j = plan.tool_names.index(axis.tool)
+            total = (last.segments[j] - first.segments[j]) * l if axis.dof == "insertion" \
+                else last.rotation_deg[j] - first.rotation_deg[j]
+            # one microstep, half a microstep of quantisation, GRBL's 3-decimal report
+            assert abs(here - total) <= 1.5 * axis.resolution + 0.5e-3, (c.name, axis)

@@ -42,8 +42,8 @@ def test_settings_file_holds_the_drive_train_with_arithmetic(robot):
 def _parse_dry_run(text):
     moves = []
     for line in text.splitlines():
-        m = re.match(r"^G1 X(\S+) Y(\S+) F(\S+) ; \[wire\] plan step (\d+) \(sub-step (\d+)/(\d+)\)",
-                     line)
+        m = re.match(r"^G1 X(\S+) Y(\S+) F(\S+) ; \[wire\] plan step (\d+) "
+                     r"\(sub-step (\d+)/(\d+)\)", line)
         if m:
             moves.append((int(m.group(4)), int(m.group(5)), int(m.group(6)), float(m.group(1)),
                           float(m.group(2))))

@@ -22,8 +22,8 @@ from typing import Callable
 
 from drake_cath.actuation.gcode import POSTAMBLE, PREAMBLE, SYNC, Move, Program
 from drake_cath.actuation.grbl_client import GrblClient, GrblStatus
-from drake_cath.actuation.grbl_codes import (ExecutionInterrupted, GrblAlarm, GrblError,
-                                             GrblPortLost, GrblTimeout, PlanRefused)
+from drake_cath.actuation.grbl_codes import (ExecutionInterrupted, GrblAlarm, GrblPortLost,
+                                             GrblTimeout, PlanRefused)
 from drake_cath.actuation.grbl_settings import (controller_settings, format_setting,
                                                 settings_mismatches)
 from drake_cath.actuation.run_log import ResumeState, RunLog

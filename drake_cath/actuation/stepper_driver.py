@@ -21,7 +21,8 @@ from drake_cath.core.units import MM
 
 
 def plan_configurations_m_rad(plan: Plan) -> np.ndarray:
-    """(num_steps, 2 * num_tools): each step's [insertion (m, δ = M·l), rotation (rad)] per tool."""
+    """(num_steps, 2 * num_tools): each step's [insertion (m, δ = M·l), rotation (rad)] per
+    tool."""
     rows = []
     for step in plan.steps:
         row = []

@@ -142,7 +142,7 @@ class Scenario:
     def max_segments(self, tools: list[ToolSpec]) -> list[int]:
         """Each tool's deepest insertion, in segments. A tool's travel is the robot's stroke
         from V(0): the carriage starts at its proximal end with V(0) inserted
-        (hardware/paper_actuator.yaml), so M_j ∈ [M_j(0), M_j(0) + T/l]."""
+        (hardware/paper_guidewire_robot.yaml), so M_j ∈ [M_j(0), M_j(0) + T/l]."""
         return [m + t for m, t in zip(self.initial_segments(), self.travel_segments(tools))]
 
     def actuated_indices(self, tools: list[ToolSpec]) -> list[int]:
