@@ -16,13 +16,14 @@ import serial
 from drake_cath.actuation.gcode import axis_time_s
 from drake_cath.actuation.grbl_client import GrblClient
 from drake_cath.actuation.grbl_codes import GrblAlarm
-from drake_cath.actuation.mechanism import load_mechanism
+from drake_cath.actuation.grbl_settings import controller_settings, load_checked_robot
 from drake_cath.actuation.simulator import BANNER, SimulatedGrblController, SimulatorFaults
 from drake_cath.actuation.synthetic_plan import synthetic_guidewire_plan
 from drake_cath.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
-PAPER = load_mechanism(REPO / "hardware" / "paper_actuator.yaml").grbl_settings()  # $1=255
+PAPER_ROBOT = load_checked_robot(REPO / "hardware" / "paper_guidewire_robot.yaml")
+PAPER = controller_settings(PAPER_ROBOT, PAPER_ROBOT.controllers[0])  # $1=255
 
 
 class Wire:
@@ -262,8 +263,12 @@ def check_alarm_1_window(sim, wire):
 
 
 def check_feed_hold_and_resume(sim, wire):
-    sim.time_scale = 1.0  # a 50 ms deceleration from 1 mm/s at $120 = 20 mm/s^2
+    sim.time_scale = 1.0
+    # A 0.5 s deceleration from 1 mm/s at $120 = 2 mm/s^2, long enough for a '?' round trip
+    # on a loaded machine; the hold comes once the move cruises (0.5 s of acceleration).
+    assert wire.ask("$120=2") == ["ok"]
     start_move(wire, "G1 X2 F60")
+    time.sleep(0.6)
     wire.write(b"!")
     assert fields(wire.status())["state"] == "Hold:1"  # decelerating
     held = fields(wire.wait_state("Hold:0"))["MPos"]
@@ -408,7 +413,8 @@ def records(log):
 
 def execute(plan_path, port, log, *extra):
     return main(["execute", str(plan_path), "--port", port, "--yes", "--log", str(log),
-                 "--banner-timeout", "0.2", *extra])
+                 "--banner-timeout", "0.2", "--allow-unreached", "--robot",
+                 str(REPO / "hardware" / "paper_guidewire_robot.yaml"), *extra])
 
 
 def test_after_alarm_1_the_host_resets_once_grbl_takes_it(tmp_path, capsys):
@@ -422,7 +428,8 @@ def test_after_alarm_1_the_host_resets_once_grbl_takes_it(tmp_path, capsys):
         stop = records(log)[-1]
         assert stop["kind"] == "stop" and stop["wpos"] is not None
         assert stop["position_known"] is False
-        assert stop["wpos"] == pytest.approx(list(sim.work_position()[:2]), abs=1e-3)
+        board = PAPER_ROBOT.controllers[0].name
+        assert stop["wpos"][board] == pytest.approx(list(sim.work_position()[:2]), abs=1e-3)
         texts = [(r["kind"], r["text"]) for r in records(log) if r["kind"] in ("rx", "rt")]
         after = texts[texts.index(("rx", "ALARM:1")):]
         resets = [k for k, t in enumerate(after) if t == ("rt", "0x18")]
@@ -482,5 +489,5 @@ def test_execute_refuses_a_board_that_was_moving_and_does_not_unlock_it(tmp_path
         sim.time_scale = 0.02
         assert execute(plan, sim.port, log, "--resume", str(log), "--rezeroed") == 0
         out = capsys.readouterr().out
-        assert "The controller is locked (Alarm); confirming unlocks it ($X)." in out
+        assert "Board 'wire' is locked (Alarm); confirming unlocks it ($X)." in out
         assert records(log)[-1]["kind"] == "complete"

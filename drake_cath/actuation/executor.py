@@ -406,8 +406,10 @@ def _unlock_note(statuses: dict[str, GrblStatus]) -> str:
     locked = [name for name, status in statuses.items() if status.state == "Alarm"]
     if not locked:
         return ""
-    return (f" Board(s) {', '.join(locked)} are locked (Alarm); confirming unlocks them "
-            "($X).")
+    if len(locked) == 1:
+        return f" Board '{locked[0]}' is locked (Alarm); confirming unlocks it ($X)."
+    return (f" Boards {', '.join(repr(n) for n in locked)} are locked (Alarm); confirming "
+            "unlocks them ($X).")
 
 
 def _on_board(name: str, call, *args, **kwargs):
