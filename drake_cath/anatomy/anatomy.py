@@ -12,12 +12,14 @@ rigid motion), so its cache key holds the mesh, region and resolution but not th
 
 import copy
 import dataclasses
+from typing import Optional
 
 import numpy as np
 import trimesh
 from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_cath.anatomy import mesh_io, sdf
+from drake_cath.anatomy.branches import BranchMap, branch_map
 from drake_cath.anatomy.scene import add_to_meshcat, register_in_scene_graph
 from drake_cath.anatomy.spec import AnatomySpec, load_anatomy_spec
 from drake_cath.core.errors import AnatomyError, ConfigError
@@ -125,6 +127,7 @@ class Anatomy:
         self._spacing_m = spacing_m
         self._use_cache = use_cache
         self._field = None
+        self._branches = None  # the BranchMap, built on first use (False: none labelled)
 
         where = spec.name
         self.start_A = _point(spec.start.point, "start.point", where) * MM
@@ -188,6 +191,20 @@ class Anatomy:
                     f"outside the lumen (signed distance {d / MM:.2f} mm, positive inside); "
                     f"move it inside the vessel in {self.spec.name}.yaml, or check that the "
                     f"YAML's units and frame match the mesh.")
+
+    # -- branch labels --------------------------------------------------------------------------
+    @property
+    def branches(self) -> Optional[BranchMap]:
+        """The labelled branches (frame A, mm), or None when the YAML labels none."""
+        if self._branches is None:
+            self._branches = branch_map(self.spec) or False
+        return self._branches or None
+
+    def branch_of_W(self, p_W) -> tuple[np.ndarray, np.ndarray]:
+        """(branch index into `branches.lines`, depth m) of each world point (n, 3)."""
+        p_A = (np.atleast_2d(p_W) - self.X_WAp.translation()) @ self.X_WAp.rotation().matrix()
+        ids, depth_mm = self.branches.label(p_A / MM)
+        return ids, depth_mm * MM
 
     # -- distances ----------------------------------------------------------------------------
     def exact_signed_distance(self, p_W) -> np.ndarray:

@@ -62,6 +62,8 @@ R_DIAPHRAGM_MM = 24.3 / 2
 # Avoid spheres sit on a branch's axis with radius = lumen radius + this, so they span the
 # branch's whole cross-section (the stEVE anatomy YAML uses the same rule).
 AVOID_MARGIN_MM = 1.0
+# The branch labels' centrelines are written at this spacing (drake_cath.anatomy.branches).
+CENTERLINE_SPACING_MM = 1.0
 
 
 @dataclasses.dataclass
@@ -267,6 +269,16 @@ def _landmarks(g: ArchGeometry) -> dict:
     return landmarks
 
 
+def branch_parent(p: ArchParams, name: str) -> str:
+    return "BCA" if name == "LCCA" and p.arch_type == "bovine" else "aorta"
+
+
+def _centerline_mm(points: np.ndarray) -> list[list[float]]:
+    """A centreline for the YAML's branch labels: every CENTERLINE_SPACING_MM, 0.01 mm."""
+    resampled, _ = resample_polyline(points, CENTERLINE_SPACING_MM)
+    return [[round(float(x), 2) + 0.0 for x in q] for q in resampled]
+
+
 def anatomy_dict(g: ArchGeometry, mesh_file: str, sha256: str) -> dict:
     """The anatomy YAML (drake_cath.anatomy.spec.AnatomySpec) of a generated arch."""
     p, lm = g.params, g.landmarks
@@ -289,9 +301,14 @@ def anatomy_dict(g: ArchGeometry, mesh_file: str, sha256: str) -> dict:
              radius_mm=round(float(lm["aortic_arch"]["radius"]), 2)),
         dict(name="descending_aorta", point=r(lm["start"]["point"]),
              radius_mm=round(float(lm["start"]["radius"]), 2)),
-        dict(name="BCA", point=r(lm["avoid_BCA"]["point"]), radius_mm=p.bca.radius_mm),
-        dict(name="LCCA", point=r(lm["target"]["point"]), radius_mm=p.lcca.radius_mm),
-        dict(name="LSA", point=r(lm["avoid_LSA"]["point"]), radius_mm=p.lsa.radius_mm),
+        dict(name="aorta", point=r(lm["aortic_arch"]["point"]),
+             radius_mm=round(float(lm["aortic_arch"]["radius"]), 2), parent=None,
+             centerline=_centerline_mm(g.aorta.points_mm)),
+        *[dict(name=name, point=r(lm[landmark]["point"]), radius_mm=bp.radius_mm,
+               parent=branch_parent(p, name),
+               centerline=_centerline_mm(g.branches[name].points_mm[g.ostium_index[name]:]))
+          for name, landmark, bp in (("BCA", "avoid_BCA", p.bca), ("LCCA", "target", p.lcca),
+                                     ("LSA", "avoid_LSA", p.lsa))],
     ]
     return dict(
         name=FILE_STEMS[p.arch_type],

@@ -43,6 +43,11 @@ class Branch:
     # A point on the branch centerline and its lumen radius, in the YAML's units.
     point: list[float] = dataclasses.field(default_factory=list)
     radius_mm: Optional[float] = None
+    # Branch labels (drake_cath.anatomy.branches): the vessel this one leaves (null: a root,
+    # the aorta) and its centreline, ostium first, as points or as named Slicer curves.
+    parent: Optional[str] = None
+    centerline: list[list[float]] = dataclasses.field(default_factory=list)
+    curves: list[str] = dataclasses.field(default_factory=list)
 
 
 @dataclasses.dataclass

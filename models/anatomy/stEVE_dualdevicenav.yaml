@@ -31,6 +31,14 @@ avoid:
     center: [-405.89, 18.09, -16.98]
     radius_mm: 6.0
 branches:
+  # Branch labels (drake_cath.anatomy.branches): each labelled branch chains the named Slicer
+  # curves of `centerlines:` outward and starts at the chain's point nearest its `point`
+  # (the ostium). RCCA and RSA leave the BCA at its bifurcation; their radii are the inscribed
+  # radii 5-30 mm along their curves (centerlines.inscribed_radius_mm).
+  - name: aorta
+    point: [-389.63, 43.21, -32.52]
+    radius_mm: 11.3
+    curves: ["Centerline curve (0)", "Centerline curve (2)"]
   - name: descending_aorta
     point: [-325.01, 63.95, -79.36]
     radius_mm: 14.0
@@ -40,12 +48,28 @@ branches:
   - name: BCA
     point: [-396.73, 21.11, -15.77]
     radius_mm: 7.3
+    parent: aorta
+    curves: ["Centerline curve (11)"]
   - name: LCCA
     point: [-400.53, 36.73, -22.93]
     radius_mm: 4.9
+    parent: aorta
+    curves: ["Centerline curve - LCCA"]
   - name: LSA
     point: [-400.55, 48.38, -38.26]
     radius_mm: 5.3
+    parent: aorta
+    curves: ["Centerline curve (18)", "Centerline curve (19)"]
+  - name: RCCA
+    point: [-416.2, -0.4, -24.1]
+    radius_mm: 3.0
+    parent: BCA
+    curves: ["Centerline curve - RCCA"]
+  - name: RSA
+    point: [-416.2, -0.4, -24.1]
+    radius_mm: 5.4
+    parent: BCA
+    curves: ["Centerline curve - RVA", "Centerline curve (17)"]
 description: >-
   Real patient vessel tree from stEVE_bench (dual-device navigation), coarse (~7 mm edges in
   the aorta), inward wound. Branch points are the ostia on each branch's centerline.
