@@ -1,6 +1,11 @@
-"""The plan file `drake_cath.plan/1`: the contract between planning, replay, execution and
-studies. JSON, lengths in mm, angles in degrees; lists indexed by tool follow `tools`;
-`steps[0]` is V(0). The schema is documented in the README.
+"""The plan file: the contract between planning, replay, execution and studies. JSON,
+lengths in mm, angles in degrees; lists indexed by tool follow `tools`; `steps[0]` is V(0).
+The schema is documented in the README.
+
+`drake_cath.plan/1` plans to a point (the goal is reached within `tolerance_mm` of
+`target_mm`); `drake_cath.plan/2` adds the branch form (`goal.form: branch`, reached in a
+branch at a depth), which a /1 reader would misjudge, so it carries its own format. Both
+are read.
 """
 
 import dataclasses
@@ -15,6 +20,8 @@ from drake_cath.core.errors import DrakeCathError
 from drake_cath.core.units import MM
 
 PLAN_FORMAT = "drake_cath.plan/1"
+BRANCH_PLAN_FORMAT = "drake_cath.plan/2"
+READ_FORMATS = (PLAN_FORMAT, BRANCH_PLAN_FORMAT)
 
 
 @dataclasses.dataclass
@@ -33,14 +40,24 @@ class Plan:
     tools: list[dict[str, Any]]  # each at least {"name": ...}
     anatomy: dict[str, Any]  # {"mesh", "sha256", "X_WA": 4x4}
     start: dict[str, Any]  # {"point_mm", "direction", "bend_reference"}
-    goal: dict[str, Any]  # {"target_mm", "tolerance_mm", "avoid": [{name, center_mm, radius_mm}]}
+    # {"target_mm", "tolerance_mm", "avoid": [{name, center_mm, radius_mm}]}; the branch form
+    # adds "form": "branch", "branch": {branch, depth_mm}, "avoid_branches".
+    goal: dict[str, Any]
     steps: list[PlanStep]
     result: dict[str, Any]  # {"reached", "tip_error_mm", "explored", "planning_s"}
     provenance: dict[str, Any]
     extra: dict[str, Any] = dataclasses.field(default_factory=dict)
 
+    @property
+    def goal_form(self) -> str:
+        return self.goal.get("form", "point")
+
+    @property
+    def format(self) -> str:
+        return BRANCH_PLAN_FORMAT if self.goal_form == "branch" else PLAN_FORMAT
+
     def to_dict(self) -> dict:
-        d = {"format": PLAN_FORMAT, "units": {"length": "mm", "angle": "deg"}}
+        d = {"format": self.format, "units": {"length": "mm", "angle": "deg"}}
         for field in dataclasses.fields(self):
             if field.name != "extra":
                 d[field.name] = getattr(self, field.name)
@@ -92,8 +109,8 @@ def read_plan(path) -> Plan:
         d = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise DrakeCathError(f"{path} is not valid JSON ({e}); is it a drake_cath plan?") from None
-    if not isinstance(d, dict) or d.get("format") != PLAN_FORMAT:
-        raise DrakeCathError(f"{path}: 'format' must be '{PLAN_FORMAT}', got "
+    if not isinstance(d, dict) or d.get("format") not in READ_FORMATS:
+        raise DrakeCathError(f"{path}: 'format' must be one of {', '.join(READ_FORMATS)}, got "
                              f"{d.get('format') if isinstance(d, dict) else type(d).__name__!r}.")
     units = d.get("units", {})
     if units.get("length") != "mm" or units.get("angle") != "deg":

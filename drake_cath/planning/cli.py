@@ -148,8 +148,7 @@ def _summary(outcome, written, notes):
             ("mode / solver / seed", f"{outcome.mode} / {outcome.statics.solver_name} / "
                                      f"{outcome.seed}"),
             ("reached", "yes" if r.reached else "NO"),
-            ("tip error", f"{plan.result['tip_error_mm']:.2f} mm (tolerance "
-                          f"{plan.goal['tolerance_mm']:.2f} mm)"),
+            _goal_row(plan),
             ("explored configurations", f"{r.explored} ({len(r.nodes) - len(r.discarded)} "
                                         f"kept in the tree)"),
             ("planning time", f"{r.planning_s:.1f} s"),
@@ -161,6 +160,17 @@ def _summary(outcome, written, notes):
     for k, v in rows:
         table.add_row(k, v)
     Console().print(table)
+
+
+def _goal_row(plan) -> tuple[str, str]:
+    if plan.goal_form == "branch":
+        goal, tip = plan.goal["branch"], plan.result["tip_branch"]
+        lo, hi = goal["depth_mm"]
+        depth = f">= {lo:g} mm" if hi is None else f"{lo:g}-{hi:g} mm"
+        return ("tip in branch", f"{tip['branch']} at {tip['depth_mm']:.1f} mm (goal "
+                                 f"{goal['branch']} at {depth})")
+    return ("tip error", f"{plan.result['tip_error_mm']:.2f} mm (tolerance "
+                         f"{plan.goal['tolerance_mm']:.2f} mm)")
 
 
 def _explain_failure(outcome, out: Path):
@@ -183,7 +193,7 @@ def _explain_failure(outcome, out: Path):
 
 
 def _beside_the_target(miss: Optional[dict], tolerance_mm: float) -> str:
-    if miss is None or not miss["beside_target"]:
+    if miss is None or not miss.get("beside_target"):
         return ""
     d_tip, (low, high) = miss["tip_wall_distance_mm"], miss["goal_wall_distance_mm"]
     held = "nearer the wall" if d_tip < low else "farther from the wall"

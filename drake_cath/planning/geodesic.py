@@ -25,6 +25,7 @@ from scipy import sparse
 from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
 
+from drake_cath.core.errors import PlanningError
 from drake_cath.core.units import MM
 
 VOXELS_PER_FREE_RADIUS = 2.0
@@ -60,7 +61,12 @@ class GeodesicField:
     @classmethod
     def build(cls, exact_signed_distance: Callable, p_W_target, p_W_start, reach_m: float,
               clearance_m: float, bounds_W, avoid=(), spacing_m: Optional[float] = None,
-              cache_key: Optional[str] = None) -> "GeodesicField":
+              cache_key: Optional[str] = None, goal_region: Optional[Callable] = None,
+              blocked: Optional[Callable] = None, region_key: str = "") -> "GeodesicField":
+        """The field to the target point, or with `goal_region` (voxel centres (n, 3) ->
+        bool) to the nearest free voxel of that region (0 inside it); `blocked` (the same
+        signature) takes voxels out of the free space, as the avoid spheres are;
+        `region_key` names both in the cache key."""
         p_W_target = np.asarray(p_W_target, float)
         if spacing_m is None:
             free = float(exact_signed_distance(p_W_target[None])[0]) - clearance_m
@@ -76,13 +82,14 @@ class GeodesicField:
                               round(reach_m / MM, 4), round(clearance_m / MM, 5),
                               round(spacing_m / MM, 5),
                               [[a.name, np.round(np.asarray(a.center_W) / MM, 4).tolist(),
-                                round(a.radius_m / MM, 4)] for a in avoid]])
+                                round(a.radius_m / MM, 4)] for a in avoid]]
+                             + ([region_key] if region_key else []))
             path = _cache_dir() / (hashlib.sha256(key.encode()).hexdigest()[:24] + ".npz")
             if path.is_file():
                 data = np.load(path)
                 return cls(data["centers"], data["distances"], float(data["spacing"]))
         centers, distances = _solve(exact_signed_distance, p_W_target, lo, hi, spacing_m,
-                                    clearance_m, avoid)
+                                    clearance_m, avoid, goal_region, blocked)
         if path is not None:
             try:
                 path.parent.mkdir(parents=True, exist_ok=True)
@@ -94,7 +101,7 @@ class GeodesicField:
         return cls(centers, distances, spacing_m)
 
 
-def _free_voxels(exact_signed_distance, lo, hi, h, clearance_m, avoid):
+def _free_voxels(exact_signed_distance, lo, hi, h, clearance_m, avoid, blocked=None):
     """Boolean grid of voxel centres that hold the tool's centreline, and the grid axes."""
     shape = np.maximum(np.ceil((hi - lo) / h).astype(int) + 1, 1)
     axes = [lo[k] + h * np.arange(shape[k]) for k in range(3)]
@@ -118,12 +125,15 @@ def _free_voxels(exact_signed_distance, lo, hi, h, clearance_m, avoid):
     inside = d >= clearance_m
     for region in avoid:
         inside &= np.linalg.norm(points - region.center_W, axis=1) >= region.radius_m
+    if blocked is not None and inside.any():
+        inside[inside] = ~blocked(points[inside])
     free[tuple(cand_idx[inside].T)] = True
     return free, axes
 
 
-def _solve(exact_signed_distance, p_W_target, lo, hi, h, clearance_m, avoid):
-    free, _ = _free_voxels(exact_signed_distance, lo, hi, h, clearance_m, avoid)
+def _solve(exact_signed_distance, p_W_target, lo, hi, h, clearance_m, avoid,
+           goal_region=None, blocked=None):
+    free, _ = _free_voxels(exact_signed_distance, lo, hi, h, clearance_m, avoid, blocked)
     shape = free.shape
     flat = np.flatnonzero(free.ravel())
     number = -np.ones(free.size, int)
@@ -145,6 +155,15 @@ def _solve(exact_signed_distance, p_W_target, lo, hi, h, clearance_m, avoid):
                                (np.concatenate(rows), np.concatenate(cols))),
                               shape=(len(flat), len(flat)))
     centers = lo + h * coords
+    if goal_region is not None:
+        sources = np.flatnonzero(goal_region(centers))
+        if len(sources) == 0:
+            raise PlanningError("no free voxel of the goal region holds the tool's centreline "
+                                "(the branch is narrower than the tool, or blocked); choose "
+                                "another goal depth or a thinner tool.")
+        distances = csgraph.dijkstra(graph, directed=False, indices=sources, min_only=True)
+        reachable = np.isfinite(distances)
+        return centers[reachable], distances[reachable]
     source = int(np.argmin(np.linalg.norm(centers - p_W_target, axis=1)))
     distances = csgraph.dijkstra(graph, directed=False, indices=source)
     distances += np.linalg.norm(centers[source] - p_W_target)

@@ -51,6 +51,7 @@ of small, checked moves.
 """
 
 import heapq
+import json
 import itertools
 import math
 
@@ -285,5 +286,16 @@ def build_geodesic(task, anatomy, statics, space) -> GeodesicField:
     reach = max(space.segments_max) * statics.l + 4 * task.tolerance_m
     clearance = statics.tools[0].radius_m
     key = f"{anatomy.sha256}:{np.round(anatomy.X_WAp.GetAsMatrix4(), 9).tolist()}"
+    regions = {}
+    if task.branch_goal is not None:
+        regions["goal_region"] = task.in_goal_region
+    if task.avoid_branches:
+        regions["blocked"] = task.in_avoid_branches
+    if regions:
+        regions["region_key"] = json.dumps(
+            [task.branch_goal.record() if task.branch_goal is not None else None,
+             [a.record() for a in task.avoid_branches]])
     return GeodesicField.build(task.exact_signed_distance, task.p_W_target, statics.p_WB, reach,
-                               clearance, anatomy.mesh_W.bounds, task.avoid, cache_key=key)
+                               clearance, anatomy.mesh_W.bounds, task.avoid, cache_key=key,
+                               **regions)
+

@@ -40,9 +40,7 @@ def plan_header(anatomy, statics, task: Task, anatomy_yaml: Optional[str] = None
         start={"point_mm": _mm(statics.p_WB),
                "direction": [round(float(x), 9) for x in statics.R_WB[:, 2]],
                "bend_reference": [round(float(x), 9) for x in statics.R_WB[:, 0]]},
-        goal={"target_mm": _mm(task.p_W_target), "tolerance_mm": task.tolerance_m / MM,
-              "avoid": [{"name": a.name, "center_mm": _mm(a.center_W),
-                         "radius_mm": a.radius_m / MM} for a in task.avoid]})
+        goal=task.goal_record())
 
 
 def plan_step(segments, rotations_rad, result, segment_length_mm: float) -> PlanStep:
@@ -78,6 +76,8 @@ def make_plan(setup, result: PlanningResult) -> Plan:
         extra={"max_penetration_mm": round(max(n.penetration_m for n in path) / MM, 6),
                "penetration_limit_mm": MAX_PENETRATION_M / MM,
                "planner": planner_record(scenario, setup.tools, space)})
+    if task.branch_goal is not None:
+        plan.result["tip_branch"] = tip_branch_record(task, end.tip_W)
     if not result.reached:
         miss = best_tip_miss(task, result.best.tip_W)
         if miss is not None:
@@ -110,13 +110,20 @@ def plan_from_controls(anatomy, statics, task: Task, segments: Sequence[Sequence
                             f" deg) has no equilibrium from step {k - 1}: {results[-1].status};"
                             f" choose a smaller move.")
     l_mm = statics.l / MM
-    error = float(np.linalg.norm(results[-1].p_tip_W - task.p_W_target))
+    error = task.tip_distance_m(results[-1].p_tip_W)
     return Plan(**plan_header(anatomy, statics, task),
                 steps=[plan_step(m, t, r, l_mm)
                        for m, t, r in zip(segments, rotations_rad, results)],
-                result={"reached": error < task.tolerance_m, "tip_error_mm": round(error / MM, 6),
+                result={"reached": task.reached(results[-1].p_tip_W, error),
+                        "tip_error_mm": round(error / MM, 6),
                         "explored": len(segments), "planning_s": 0.0},
                 provenance=provenance(statics, mode, scenario_path=scenario_path))
+
+
+def tip_branch_record(task: Task, p_tip_W: np.ndarray) -> dict:
+    """Which branch the tip is in, how deep (branch form)."""
+    name, depth = task.tip_branch(p_tip_W)
+    return {"branch": name, "depth_mm": round(depth / MM, 3)}
 
 
 def best_tip_miss(task: Task, p_tip_W: np.ndarray) -> Optional[dict]:
@@ -125,6 +132,9 @@ def best_tip_miss(task: Task, p_tip_W: np.ndarray) -> Optional[dict]:
     (d is 1-Lipschitz). A tip near q (within d(q) + ε: the ball of radius d(q) about q is
     lumen) whose d is outside that band is beside the target: inserting further or less does
     not bring it in. None when the task has no exact distance (analytic lumens)."""
+    if task.branch_goal is not None:
+        return {"tip_branch": tip_branch_record(task, p_tip_W),
+                "goal_distance_mm": round(task.tip_distance_m(p_tip_W) / MM, 6)}
     if task.exact_signed_distance is None:
         return None
     eps, q = task.tolerance_m, task.p_W_target

@@ -23,6 +23,12 @@ from drake_cath.anatomy.anatomy import AvoidSphere
 from drake_cath.anatomy.exact_distance import ScreenedPenetration
 from drake_cath.core.errors import PlanningError
 from drake_cath.core.units import MM
+from drake_cath.planning.goals import (
+    BranchAvoid,
+    BranchGoal,
+    resolve_branch_avoid,
+    resolve_branch_goal,
+)
 from drake_cath.planning.scenario import derived_steps
 from drake_cath.statics.telescoping import StaticsResult, TelescopingStatics
 
@@ -34,13 +40,22 @@ SAME_SHAPE_M = 1e-6
 
 @dataclasses.dataclass
 class Task:
-    """Where the tip must go (within tolerance) and where no part of a tool may go."""
+    """Where the tip must go and where no part of a tool may go: the paper's point goal
+    (within tolerance of p_W_target) and avoid spheres, or a branch goal and branch avoid
+    regions (drake_cath.planning.goals), or both kinds of avoid region."""
     p_W_target: np.ndarray
     tolerance_m: float
     avoid: list[AvoidSphere]
     # Exact signed distance to the wall (m, positive inside) for the physical check; None
     # skips it (analytic lumens, whose solver field is exact).
     exact_signed_distance: Optional[Callable] = None
+    # The branch form. With a branch goal p_W_target is the goal interval's entry on the
+    # branch's centreline and tolerance_m still sets the step sizes (derived_steps).
+    branch_goal: Optional[BranchGoal] = None
+    avoid_branches: list[BranchAvoid] = dataclasses.field(default_factory=list)
+    # p_W (n, 3) -> (branch index, depth m): the anatomy's labels (Anatomy.branch_of_W).
+    branch_of: Optional[Callable] = None
+    branch_names: list[str] = dataclasses.field(default_factory=list)
 
     @classmethod
     def from_anatomy(cls, anatomy, scenario=None) -> "Task":
@@ -50,9 +65,65 @@ class Task:
             target_W = anatomy.X_WAp @ (np.asarray(scenario.target_mm, float) * MM)
         if scenario is not None and scenario.target_tolerance_mm is not None:
             tolerance = scenario.target_tolerance_mm * MM
-        avoid = [AvoidSphere(a.name, np.asarray(a.center_W, float), a.radius_m)
-                 for a in anatomy.avoid]
-        return cls(target_W, tolerance, avoid, anatomy.exact_signed_distance)
+        goal_spec = scenario.goal if scenario is not None else None
+        avoid_specs = scenario.avoid if scenario is not None else None
+        goal = resolve_branch_goal(anatomy, goal_spec) if goal_spec is not None else None
+        if goal is not None:
+            target_W = goal.samples_W[0]
+        avoid, avoid_branches = [], []
+        if avoid_specs is None:
+            avoid = [AvoidSphere(a.name, np.asarray(a.center_W, float), a.radius_m)
+                     for a in anatomy.avoid]
+        else:
+            avoid_branches = resolve_branch_avoid(anatomy, avoid_specs,
+                                                  goal.branch if goal is not None else None)
+        labelled = goal is not None or avoid_branches
+        return cls(target_W, tolerance, avoid, anatomy.exact_signed_distance, goal,
+                   avoid_branches, anatomy.branch_of_W if labelled else None,
+                   anatomy.branches.names if labelled else [])
+
+    @property
+    def goal_form(self) -> str:
+        return "point" if self.branch_goal is None else "branch"
+
+    def tip_distance_m(self, p_tip_W: np.ndarray) -> float:
+        """How far the tip is from the goal: from the target point (point form); 0 in the
+        goal region, else from the goal interval's centreline (branch form)."""
+        if self.branch_goal is None:
+            return float(np.linalg.norm(p_tip_W - self.p_W_target))
+        if self.in_goal_branch(p_tip_W):
+            return 0.0
+        return self.branch_goal.distance_m(p_tip_W)
+
+    def in_goal_branch(self, p_tip_W: np.ndarray) -> bool:
+        return bool(self.in_goal_region(np.asarray(p_tip_W)[None])[0])
+
+    def in_goal_region(self, p_W: np.ndarray) -> np.ndarray:
+        """(n,) True where a point is in the goal branch at the goal depth (branch form)."""
+        ids, depth = self.branch_of(p_W)
+        lo, hi = self.branch_goal.depth_m
+        return (ids == self.branch_goal.index) & (depth >= lo) & (depth <= hi)
+
+    def in_avoid_branches(self, p_W: np.ndarray) -> np.ndarray:
+        """(n,) True where a point is deeper than beyond_m into an avoid branch."""
+        ids, depth = self.branch_of(p_W)
+        inside = np.zeros(len(p_W), bool)
+        for region in self.avoid_branches:
+            inside |= (ids == region.index) & (depth > region.beyond_m)
+        return inside
+
+    def tip_branch(self, p_tip_W: np.ndarray) -> tuple[str, float]:
+        """(branch name, depth m) of the tip (branch form only)."""
+        ids, depth = self.branch_of(np.asarray(p_tip_W)[None])
+        return self.branch_names[int(ids[0])], float(depth[0])
+
+    def reached(self, p_tip_W: np.ndarray, distance_m: Optional[float] = None) -> bool:
+        """The goal test: within tolerance of the target (point form), in the goal branch at
+        the goal depth (branch form). `distance_m`: the tip's tip_distance_m, if known."""
+        if self.branch_goal is None:
+            d = self.tip_distance_m(p_tip_W) if distance_m is None else distance_m
+            return d < self.tolerance_m
+        return self.in_goal_branch(p_tip_W)
 
     def check_target(self, tip_radius_m: float):
         """Refuses a target the tip cannot occupy, before any planning."""
@@ -75,7 +146,26 @@ class Task:
         for region in self.avoid:
             if np.any(np.linalg.norm(p_W - region.center_W, axis=1) < region.radius_m):
                 return region.name
+        if self.avoid_branches:
+            ids, depth = self.branch_of(p_W)
+            for region in self.avoid_branches:
+                if np.any((ids == region.index) & (depth > region.beyond_m)):
+                    return region.branch
         return None
+
+    def goal_record(self) -> dict:
+        """The plan file's `goal` (mm): the form, the target point and ε, the regions."""
+        record = {"form": self.goal_form} if self.branch_goal is not None else {}
+        record.update({"target_mm": [round(float(x) / MM, 6) for x in self.p_W_target],
+                       "tolerance_mm": self.tolerance_m / MM,
+                       "avoid": [{"name": a.name,
+                                  "center_mm": [round(float(x) / MM, 6) for x in a.center_W],
+                                  "radius_mm": a.radius_m / MM} for a in self.avoid]})
+        if self.branch_goal is not None:
+            record["branch"] = self.branch_goal.record()
+        if self.avoid_branches:
+            record["avoid_branches"] = [a.record() for a in self.avoid_branches]
+        return record
 
 
 @dataclasses.dataclass
@@ -269,14 +359,14 @@ class Planner:
         self.attempts.append(attempt)
         node = None
         if not reason:
-            distance = float(np.linalg.norm(result.p_tip_W - self.task.p_W_target))
+            distance = self.task.tip_distance_m(result.p_tip_W)
             depth = parent.depth + 1 if parent is not None else 0
             node = Node(len(self.nodes), parent_index, segments, rotations, result, distance,
                         penetration, depth)
             self.nodes.append(node)
             self.index_of[node.key] = node.index
             attempt.node = node.index
-            if distance < self.task.tolerance_m and self.goal is None:
+            if self.goal is None and self.task.reached(result.p_tip_W, distance):
                 self.goal = node
         if self.progress is not None:
             best = min((n.distance_m for n in self.nodes if self.live(n)), default=math.inf)
@@ -315,7 +405,7 @@ class Planner:
         reason, penetration = self.check(result, segments)
         if reason:
             return None
-        distance = float(np.linalg.norm(result.p_tip_W - self.task.p_W_target))
+        distance = self.task.tip_distance_m(result.p_tip_W)
         return Node(-1, -1, tuple(segments), tuple(rotations), result, distance, penetration,
                     previous.depth + 1)
 
@@ -357,7 +447,7 @@ class Planner:
                     return path, solves
                 plan.append(step[0])
             i += 1
-        if not cut or plan[-1].distance_m >= self.task.tolerance_m:
+        if not cut or not self.task.reached(plan[-1].tip_W, plan[-1].distance_m):
             return path, solves
         return plan, solves
 

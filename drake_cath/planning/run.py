@@ -193,9 +193,9 @@ def cross_check(outcome: PlanOutcome, solver: str) -> dict:
     planned = np.array([s.tip_mm for s in outcome.plan.steps[: len(solved)]]) * MM
     replayed = np.array([r.p_tip_W for r in solved])
     deviation = float(np.max(np.linalg.norm(replayed - planned, axis=1))) if solved else math.nan
-    end = float(np.linalg.norm(solved[-1].p_tip_W - outcome.task.p_W_target)) if solved \
-        else math.nan
+    end = outcome.task.tip_distance_m(solved[-1].p_tip_W) if solved else math.nan
     return {"solver": solver, "steps_solved": len(solved), "steps": len(segments),
             "max_tip_deviation_mm": round(deviation / MM, 6),
             "tip_error_mm": round(end / MM, 6),
-            "reached": len(solved) == len(segments) and end < outcome.task.tolerance_m}
+            "reached": len(solved) == len(segments) and
+            outcome.task.reached(solved[-1].p_tip_W, end)}

@@ -26,6 +26,7 @@ from drake_cath.core.errors import ConfigError
 from drake_cath.core.kinematics import ChainState
 from drake_cath.core.tools import ToolSpec, load_tool, segment_properties
 from drake_cath.core.units import MM
+from drake_cath.planning.goals import BranchAvoidSpec, BranchGoalSpec
 from drake_cath.statics.program import Ipopt, Snopt
 from drake_cath.statics.sqp import FastSqp
 from drake_cath.statics.telescoping import BACKENDS, TelescopingStatics, backend_named
@@ -70,6 +71,10 @@ class Scenario:
     # Optional override of the anatomy's target, in the anatomy frame A (mm), and its ε.
     target_mm: Optional[list[float]] = None
     target_tolerance_mm: Optional[float] = None
+    # The branch form of the goal and the avoid regions (drake_cath.planning.goals); null
+    # keeps the anatomy's target point and avoid spheres (the paper's form).
+    goal: Optional[BranchGoalSpec] = None
+    avoid: Optional[list[BranchAvoidSpec]] = None
     planner: PlannerSettings = dataclasses.field(default_factory=PlannerSettings)
     # The statics backend (statics.telescoping.Backend, spelt out for yaml_load_typed).
     statics: Union[Snopt, Ipopt, FastSqp] = dataclasses.field(default_factory=Snopt)

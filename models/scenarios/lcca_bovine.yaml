@@ -16,6 +16,13 @@ name: lcca_bovine
 anatomy: ../anatomy/arch_bovine.yaml
 tools: [radifocus_glidewire_035, vertebral_catheter_5f]
 segment_length_mm: 1.25
+# The goal as the paper's experiments counted success (drake_cath.planning.goals): the tip in
+# the LCCA at least 20 mm past its ostium, and no tool ever more than 3 mm into the LSA. The
+# LCCA leaves the BCA here, so the BCA is on the way. The anatomy's target point and avoid
+# spheres are the paper's form (lcca_default).
+goal: {branch: LCCA, depth_mm: [20, null]}
+avoid:
+- {branch: LSA, beyond_mm: 3}
 initial_insertion_mm: [12.5, 12.5]
 initial_rotation_deg: [0.0, 0.0]
 planner:

@@ -18,6 +18,13 @@ name: lcca_steve
 anatomy: ../anatomy/stEVE_dualdevicenav.yaml
 tools: [radifocus_glidewire_035, vertebral_catheter_5f]
 segment_length_mm: 1.25
+# The goal as the paper's experiments counted success (drake_cath.planning.goals): the tip in
+# the LCCA at least 20 mm past its ostium, and no tool ever more than 3 mm into the LSA or
+# the BCA. The anatomy's target point and avoid spheres are the paper's form (lcca_default).
+goal: {branch: LCCA, depth_mm: [20, null]}
+avoid:
+- {branch: LSA, beyond_mm: 3}
+- {branch: BCA, beyond_mm: 3}
 initial_insertion_mm: [30.0, 45.0]
 # This anatomy YAML has no bend_reference, so rotation 0 is an arbitrary direction; the
 # operator turns the curves toward the arch apex (the aortic_arch landmark), which is
