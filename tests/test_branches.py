@@ -60,8 +60,12 @@ def lumen_points(branches: BranchMap, n: int, rng) -> np.ndarray:
 def test_generated_arch_labels_its_landmarks(stem):
     spec = load_anatomy_spec(MODELS / f"{stem}.yaml")
     branches = branch_map(spec)
-    assert {"aorta", "BCA", "LCCA", "LSA"} <= set(branches.names)
+    assert {"aorta", "BCA", "LCCA", "LSA", "RCCA", "RSA"} <= set(branches.names)
     assert branches.line("LCCA").parent == ("BCA" if stem == "arch_bovine" else "aorta")
+    assert branches.line("RCCA").parent == "BCA" and branches.line("RSA").parent == "BCA"
+    for name in ("RCCA", "RSA"):  # their landmark points lie 10 mm in
+        point = next(b.point for b in spec.branches if b.name == name)
+        assert label_of(branches, point)[0] == name
     name, depth = label_of(branches, spec.target.point)
     assert name == "LCCA" and depth == pytest.approx(20.0, abs=1.0)
     for region in spec.avoid:

@@ -20,7 +20,7 @@ from drake_cath.planning.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 ARCH = ROOT / "models" / "anatomy" / "arch_type1.yaml"
-SCENARIO = ROOT / "models" / "scenarios" / "lcca_type1.yaml"
+SCENARIO = ROOT / "models" / "scenarios" / "lcca_default.yaml"
 
 
 @pytest.fixture(scope="module")

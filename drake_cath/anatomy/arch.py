@@ -11,7 +11,8 @@ Arch type (Casserly's classification, as used by Madhwal et al. 2008, J Invasive
 20:200-204): the vertical distance from the top of the arch's outer curvature down to the
 origin of the brachiocephalic artery (BCA), in left common carotid (LCCA) diameters:
 type I < 1, type II 1-2, type III > 2. Bovine: BCA and LCCA share one origin (Layton et al.
-2006, AJNR 27:1541), here with the LCCA leaving the common trunk.
+2006, AJNR 27:1541), here with the LCCA leaving the common trunk. The BCA bifurcates at its
+end into the right common carotid (RCCA) and the right subclavian (RSA).
 
 Dimensions (lumen diameters):
 - Aorta, Hager et al. 2002 (J Thorac Cardiovasc Surg 123:1060, helical CT, 70 adults):
@@ -64,6 +65,8 @@ R_DIAPHRAGM_MM = 24.3 / 2
 AVOID_MARGIN_MM = 1.0
 # The branch labels' centrelines are written at this spacing (drake_cath.anatomy.branches).
 CENTERLINE_SPACING_MM = 1.0
+# The RCCA's and RSA's landmark points (the YAML's branches[].point): this far past the ostium.
+RIGHT_BRANCH_POINT_MM = 10.0
 
 
 @dataclasses.dataclass
@@ -103,6 +106,12 @@ class ArchParams:
         "LCCA", 7.5 / 2, 60.0, 5.0, (0.15, 0.1, 1.0)))
     lsa: BranchParams = dataclasses.field(default_factory=lambda: BranchParams(
         "LSA", 9.5 / 2, 40.0, 20.0, (1.0, 0.2, 0.35), turn_mm=30.0))
+    # The BCA bifurcates at its end into the right common carotid (on up, beside the trachea)
+    # and the right subclavian (toward the right arm), mirroring the LCCA and the LSA.
+    rcca: BranchParams = dataclasses.field(default_factory=lambda: BranchParams(
+        "RCCA", 7.5 / 2, 60.0, -5.0, (-0.15, 0.1, 1.0)))
+    rsa: BranchParams = dataclasses.field(default_factory=lambda: BranchParams(
+        "RSA", 9.5 / 2, 40.0, -60.0, (-1.0, 0.2, 0.35), turn_mm=20.0))
     # Bovine only: the LCCA leaves the common trunk this far past the trunk's ostium.
     bovine_lcca_offset_mm: float = 7.0
     voxel_mm: float = 0.7
@@ -230,6 +239,8 @@ def build_geometry(p: ArchParams) -> ArchGeometry:
     branches["LCCA"], ostia["LCCA"] = lcca, lcca_ostium
     i = int(np.searchsorted(s_aorta, s_bca + p.lsa_spacing_mm))
     branches["LSA"], ostia["LSA"] = branch_tube(p.lsa, aorta.points_mm[i], aorta, u_A)
+    for bp in (p.rcca, p.rsa):
+        branches[bp.name], ostia[bp.name] = branch_tube(bp, bca.points_mm[-1], bca, u_A)
     geometry = ArchGeometry(p, u_A, aorta, s_aorta, arch_range, branches, ostia,
                             top_z - bca.points_mm[bca_ostium, 2], {})
     geometry.landmarks = _landmarks(geometry)
@@ -263,6 +274,8 @@ def _landmarks(g: ArchGeometry) -> dict:
         "target": dict(point=_point_past_ostium(g, "LCCA", p.target_depth_mm)),
         "avoid_LSA": dict(point=_point_past_ostium(g, "LSA", p.avoid_depth_mm)),
         "avoid_BCA": dict(point=_point_past_ostium(g, "BCA", p.avoid_depth_mm)),
+        "RCCA": dict(point=_point_past_ostium(g, "RCCA", RIGHT_BRANCH_POINT_MM)),
+        "RSA": dict(point=_point_past_ostium(g, "RSA", RIGHT_BRANCH_POINT_MM)),
         "ascending_aorta": dict(point=aorta.points_mm[i_asc], radius=aorta.radii_mm[i_asc]),
         "aortic_arch": dict(point=aorta.points_mm[i_apex], radius=aorta.radii_mm[i_apex]),
     }
@@ -270,7 +283,9 @@ def _landmarks(g: ArchGeometry) -> dict:
 
 
 def branch_parent(p: ArchParams, name: str) -> str:
-    return "BCA" if name == "LCCA" and p.arch_type == "bovine" else "aorta"
+    if name in ("RCCA", "RSA") or (name == "LCCA" and p.arch_type == "bovine"):
+        return "BCA"
+    return "aorta"
 
 
 def _centerline_mm(points: np.ndarray) -> list[list[float]]:
@@ -308,7 +323,8 @@ def anatomy_dict(g: ArchGeometry, mesh_file: str, sha256: str) -> dict:
                parent=branch_parent(p, name),
                centerline=_centerline_mm(g.branches[name].points_mm[g.ostium_index[name]:]))
           for name, landmark, bp in (("BCA", "avoid_BCA", p.bca), ("LCCA", "target", p.lcca),
-                                     ("LSA", "avoid_LSA", p.lsa))],
+                                     ("LSA", "avoid_LSA", p.lsa), ("RCCA", "RCCA", p.rcca),
+                                     ("RSA", "RSA", p.rsa))],
     ]
     return dict(
         name=FILE_STEMS[p.arch_type],
@@ -358,7 +374,7 @@ def generate(arch_type: str, out_stem, voxel_mm: float | None = None) -> dict:
 
 
 def check_landmarks_inside(g: ArchGeometry, mesh: trimesh.Trimesh) -> None:
-    names = ["start", "target", "avoid_LSA", "avoid_BCA"]
+    names = ["start", "target", "avoid_LSA", "avoid_BCA", "RCCA", "RSA"]
     points = np.array([g.landmarks[n]["point"] for n in names])
     depth = trimesh.proximity.signed_distance(mesh, points)  # positive inside
     for name, d in zip(names, depth):

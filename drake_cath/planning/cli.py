@@ -1,5 +1,6 @@
-"""`drake-cath plan --scenario S --out DIR`: plan the tools' insertions and rotations to the
-target, and write DIR/plan.json, DIR/tree.json (the explored tree), DIR/replay.html (Meshcat)
+"""`drake-cath plan --scenario S --out DIR` (or `--anatomy A.yaml --target LCCA`, with the
+default tools, budgets and avoid regions: planning.targets): plan the tools' insertions and
+rotations to the goal, and write DIR/plan.json, DIR/tree.json (the explored tree), DIR/replay.html (Meshcat)
 and DIR/plan.png (the paper's Fig. 4 views). Exit 0 only when the goal was reached."""
 
 import argparse
@@ -19,16 +20,20 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from drake_cath.core.errors import ConfigError
 from drake_cath.core.units import MM
 from drake_cath.planning import run as planning_run
+from drake_cath.planning.goals import DEFAULT_DEPTH_MM
 from drake_cath.planning.scenario import (
     PLANNER_MODES,
     REFERENCE_SOLVERS,
     SOLVERS,
+    Scenario,
     load_scenario,
     with_overrides,
 )
 from drake_cath.planning.setup import make_setup
+from drake_cath.planning.targets import target_scenario
 from drake_cath.viz.figures import plot_plan
 from drake_cath.viz.replay import write_replay
 
@@ -38,7 +43,14 @@ EXIT_NOT_REACHED = 1
 def register(subparsers):
     p = subparsers.add_parser("plan", help="plan a contact-aware path to the target",
                               description=__doc__)
-    p.add_argument("--scenario", required=True, help="scenario YAML (models/scenarios/*.yaml)")
+    p.add_argument("--scenario", help="scenario YAML (models/scenarios/*.yaml)")
+    p.add_argument("--anatomy", help="with --target, instead of --scenario: an anatomy YAML "
+                                     "with branch labels (models/anatomy/*.yaml)")
+    p.add_argument("--target", help="with --anatomy: the branch to cannulate (LCCA, RCCA, LSA, "
+                                    "RSA, BCA), avoiding its siblings on the way")
+    p.add_argument("--depth-mm", type=float,
+                   help=f"with --target: how deep into the branch the tip must be (default "
+                        f"{DEFAULT_DEPTH_MM:g})")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--mode", choices=PLANNER_MODES, help="planner (default: the scenario's)")
     p.add_argument("--seed", type=int, help="random seed (default: the scenario's)")
@@ -65,9 +77,20 @@ def _progress():
                     TimeElapsedColumn(), console=Console(stderr=True), transient=False)
 
 
+def _scenario(args: argparse.Namespace) -> Scenario:
+    if args.scenario and (args.anatomy or args.target):
+        raise ConfigError("give either --scenario, or --anatomy with --target, not both.")
+    if args.scenario:
+        return load_scenario(args.scenario)
+    if not (args.anatomy and args.target):
+        raise ConfigError("give --scenario S, or --anatomy A.yaml with --target BRANCH "
+                          "(e.g. --target LCCA).")
+    return target_scenario(args.anatomy, args.target, args.depth_mm)
+
+
 def run(args: argparse.Namespace) -> int:
     scenario = with_overrides(
-        load_scenario(args.scenario), mode=args.mode, seed=args.seed, solver=args.solver,
+        _scenario(args), mode=args.mode, seed=args.seed, solver=args.solver,
         max_explored=args.max_explored, time_budget_s=args.time_budget,
         verify_with=args.verify_with)
     out = Path(args.out)
@@ -189,7 +212,14 @@ def _explain_failure(outcome, out: Path):
           f"configurations ({r.stop_reason}); the explored tree is saved in {out / 'tree.json'} "
           f"and the path to the best node in {out / 'plan.json'} (result.reached = false)."
           + _beside_the_target(outcome.plan.extra.get("miss"), outcome.task.tolerance_m / MM)
-          + hint, file=sys.stderr)
+          + _tip_branch_note(outcome.plan.extra.get("miss")) + hint, file=sys.stderr)
+
+
+def _tip_branch_note(miss: Optional[dict]) -> str:
+    if miss is None or "tip_branch" not in miss:
+        return ""
+    tip = miss["tip_branch"]
+    return f" The best tip is in the {tip['branch']} at {tip['depth_mm']:.1f} mm."
 
 
 def _beside_the_target(miss: Optional[dict], tolerance_mm: float) -> str:

@@ -130,10 +130,9 @@ def resolve_branch_avoid(anatomy, specs: list[BranchAvoidSpec],
     return out
 
 
-def default_avoid(anatomy, target: str) -> list[BranchAvoidSpec]:
-    """The target's siblings on the way: every branch that leaves the target's parent or
-    one of its ancestors, except those ancestors themselves."""
-    branches = anatomy.branches
+def default_avoid(branches, target: str) -> list[BranchAvoidSpec]:
+    """The target's siblings on the way (an anatomy's BranchMap): every branch that leaves
+    the target's parent or one of its ancestors, except those ancestors themselves."""
     way = branches.ancestors(target)
     siblings = [child for parent in way for child in branches.children(parent)
                 if child != target and child not in way]

@@ -1,6 +1,6 @@
 # The paper's first task (Tamhankar & Pittiglio, sec. IV): from the descending aorta into the
-# left common carotid artery (LCCA, target within ε = 2 mm, from the anatomy YAML) without
-# entering the left subclavian (LSA), on the generated type3 arch.
+# left common carotid artery (LCCA) without entering
+# the left subclavian (LSA), on the generated type3 arch.
 #
 # Paper settings kept: l = 1.25 mm, the 0.035" angled Glidewire as tool 1, the robot's
 # 100 mm stroke (tools' travel_mm). The paper explored 100 configurations: run its mode with
@@ -17,8 +17,9 @@ anatomy: ../anatomy/arch_type3.yaml
 tools: [radifocus_glidewire_035, vertebral_catheter_5f]
 segment_length_mm: 1.25
 # The goal as the paper's experiments counted success (drake_cath.planning.goals): the tip in
-# the LCCA at least 20 mm past its ostium, and no tool ever more than 3 mm into the LSA or
-# the BCA. The anatomy's target point and avoid spheres are the paper's form (lcca_default).
+# the LCCA at least 20 mm past its ostium, and no tool ever more than 3 mm into the LSA or the BCA.
+# Delete `goal` and `avoid` for the paper's form: the anatomy's target point (within ε) and
+# its avoid spheres.
 goal: {branch: LCCA, depth_mm: [20, null]}
 avoid:
 - {branch: LSA, beyond_mm: 3}

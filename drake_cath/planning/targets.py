@@ -1,0 +1,60 @@
+"""`drake-cath plan --anatomy A.yaml --target RCCA`: a scenario made from defaults, with no
+file to write. The tools, start insertion, budgets, statics and verification are those of
+the default LCCA scenario (models/scenarios/lcca_default.yaml); the goal is the target branch
+DEFAULT_DEPTH_MM deep; the avoid regions are the target's siblings on the way
+(goals.default_avoid), each entered DEFAULT_BEYOND_MM deep."""
+
+from pathlib import Path
+from typing import Optional
+
+from drake_cath.anatomy.branches import branch_map
+from drake_cath.anatomy.spec import load_anatomy_spec
+from drake_cath.core.errors import PlanningError
+from drake_cath.planning.goals import (
+    DEFAULT_DEPTH_MM,
+    BranchGoalSpec,
+    default_avoid,
+)
+from drake_cath.planning.scenario import PlannerSettings, Scenario, validate_scenario
+from drake_cath.statics.sqp import FastSqp
+
+DEFAULT_TOOLS = ["radifocus_glidewire_035", "vertebral_catheter_5f"]
+DEFAULT_INITIAL_INSERTION_MM = 12.5
+DEFAULT_MAX_EXPLORED = 1500
+DEFAULT_TIME_BUDGET_S = 1800.0
+DEFAULT_VERIFY_WITH = "snopt"
+
+
+def target_scenario(anatomy_yaml, target: str,
+                    depth_mm: Optional[float] = None) -> Scenario:
+    """The default scenario to a named branch of an anatomy; refuses, before planning, an
+    anatomy without branch labels or without that branch."""
+    anatomy_yaml = Path(anatomy_yaml).resolve()
+    spec = load_anatomy_spec(anatomy_yaml)
+    branches = branch_map(spec)
+    if branches is None:
+        raise PlanningError(
+            f"--target {target}: the anatomy '{spec.name}' has no branch labels; give its "
+            f"branches centrelines in {anatomy_yaml.name} (branches[].centerline or .curves, "
+            f"with parent), or plan to a point with a scenario file (--scenario).")
+    if not branches.has(target):
+        raise PlanningError(f"--target {target}: the anatomy '{spec.name}' has no branch "
+                            f"'{target}'; its labelled branches are "
+                            f"{', '.join(branches.names)}.")
+    if branches.line(target).parent is None:
+        raise PlanningError(f"--target {target}: '{target}' is the root vessel, where the "
+                            f"tools start; choose a branch of it.")
+    n = len(DEFAULT_TOOLS)
+    scenario = Scenario(
+        name=f"{spec.name}_{target}", anatomy=str(anatomy_yaml), tools=list(DEFAULT_TOOLS),
+        initial_insertion_mm=[DEFAULT_INITIAL_INSERTION_MM] * n,
+        initial_rotation_deg=[0.0] * n,
+        goal=BranchGoalSpec(target, [DEFAULT_DEPTH_MM if depth_mm is None else depth_mm,
+                                     None]),
+        avoid=default_avoid(branches, target),
+        planner=PlannerSettings(mode="guided", max_explored=DEFAULT_MAX_EXPLORED,
+                                time_budget_s=DEFAULT_TIME_BUDGET_S,
+                                actuated_tools=list(DEFAULT_TOOLS),
+                                verify_with=DEFAULT_VERIFY_WITH),
+        statics=FastSqp())
+    return validate_scenario(scenario)
