@@ -102,3 +102,32 @@ def test_the_branch_plan_is_format_2_and_format_1_is_still_read(tmp_path):
     (tmp_path / "p9.json").write_text(json.dumps(data))
     with pytest.raises(DrakeCathError, match="plan/1"):
         read_plan(tmp_path / "p9.json")
+
+
+def test_the_study_judges_success_by_the_branch_goal(straight_up, tmp_path):
+    """The straight-up plan (tests/conftest.py) ends in the descending aorta at depth D along
+    the aorta's centreline; with the goal `aorta, [D - 1.2, D + 1.2]` an axial shift b of
+    the vessels moves the tip's depth by ~0.75 b (the aorta still bends there), so b within
+    ±1 mm succeeds and ±2 mm fails. The paper's point criterion is reported beside it."""
+    anatomy = load_anatomy(ARCH)
+    tip_W = anatomy.X_WAp @ (np.asarray(straight_up.plan.steps[-1].tip_mm) * MM)
+    ids, depth = anatomy.branch_of_W(tip_W[None])
+    assert anatomy.branches.lines[int(ids[0])].name == "aorta"
+    d_mm = float(depth[0]) / MM
+    scenario = straight_up.scenario.read_text() + (
+        f"goal: {{branch: aorta, depth_mm: [{d_mm - 1.2:.3f}, {d_mm + 1.2:.3f}]}}\navoid: []\n")
+    path = tmp_path / "branch.yaml"
+    path.write_text(scenario)
+    out = tmp_path / "study"
+    assert main(["study", "--scenario", str(path), "--plan", str(straight_up.plan_path),
+                 "--out", str(out), "--axis-range", "b_mm=-2:2:1", "--axis-range",
+                 "a_mm=0:0:1", "--axis-range", "alpha_deg=0:0:1", "--no-joint",
+                 "--workers", "1"]) == 0
+    study = json.loads((out / "study.json").read_text())
+    rows = {r["b_mm"]: r for r in study["rows"] if r["a_mm"] == 0 and r["alpha_deg"] == 0}
+    assert [rows[b]["success"] for b in (-2.0, -1.0, 0.0, 1.0, 2.0)] == \
+        [False, True, True, True, False]
+    assert all(rows[b]["tip_branch"]["branch"] == "aorta" for b in rows)
+    assert study["tolerance_ranges"]["b_mm"] == [-1.0, 1.0]
+    assert "point_tolerance_ranges" in study
+    assert rows[0.0]["point_success"]  # the plan reached its target point too

@@ -56,6 +56,9 @@ class Task:
     # p_W (n, 3) -> (branch index, depth m): the anatomy's labels (Anatomy.branch_of_W).
     branch_of: Optional[Callable] = None
     branch_names: list[str] = dataclasses.field(default_factory=list)
+    # The point form's target (the scenario's target_mm or the anatomy's target), kept beside
+    # a branch goal for the paper's criterion (the study reports both).
+    p_W_point_target: Optional[np.ndarray] = None
 
     @classmethod
     def from_anatomy(cls, anatomy, scenario=None) -> "Task":
@@ -68,6 +71,7 @@ class Task:
         goal_spec = scenario.goal if scenario is not None else None
         avoid_specs = scenario.avoid if scenario is not None else None
         goal = resolve_branch_goal(anatomy, goal_spec) if goal_spec is not None else None
+        point_target_W = target_W
         if goal is not None:
             target_W = goal.samples_W[0]
         avoid, avoid_branches = [], []
@@ -80,7 +84,11 @@ class Task:
         labelled = goal is not None or avoid_branches
         return cls(target_W, tolerance, avoid, anatomy.exact_signed_distance, goal,
                    avoid_branches, anatomy.branch_of_W if labelled else None,
-                   anatomy.branches.names if labelled else [])
+                   anatomy.branches.names if labelled else [], point_target_W)
+
+    @property
+    def point_target_W(self) -> np.ndarray:
+        return self.p_W_target if self.p_W_point_target is None else self.p_W_point_target
 
     @property
     def goal_form(self) -> str:

@@ -120,6 +120,7 @@ def replay_point(world: ReplayWorld, point: GridPoint) -> dict:
         row["seconds"] = round(time.perf_counter() - start_time, 3)
         return row
     previous, tips, distances, penetration = None, [], [], 0.0
+    entered_sphere = False  # the point criterion's avoid check, beside a branch goal
     n = len(world.segments)
     for k, (segments, rotations) in enumerate(zip(world.segments, world.rotations_rad)):
         result = statics.move(previous, segments, rotations)
@@ -129,11 +130,15 @@ def replay_point(world: ReplayWorld, point: GridPoint) -> dict:
             break
         row["steps_run"] = k + 1
         tips.append(result.p_tip_W.copy())
-        distances.append(float(np.linalg.norm(result.p_tip_W - task.p_W_target)))
+        distances.append(task.tip_distance_m(result.p_tip_W))
         d = anatomy.exact_signed_distance(result.p_W[1:])
         radius = statics.problem(segments, rotations).node_radius[1:]
         penetration = max(penetration, float(np.max(radius - d)), 0.0)
-        region = task.entered_avoid(result.p_W[: max(segments) + 1])
+        nodes = result.p_W[: max(segments) + 1]
+        if task.branch_goal is not None:
+            entered_sphere |= any(np.any(np.linalg.norm(nodes - a.center_W, axis=1) <
+                                         a.radius_m) for a in anatomy.avoid)
+        region = task.entered_avoid(nodes)
         if region is not None:
             row["failure"] = f"entered {region} at step {k}/{n - 1}"
             break
@@ -143,8 +148,18 @@ def replay_point(world: ReplayWorld, point: GridPoint) -> dict:
     if tips:
         row["tip_mm"] = row["tips_mm"][-1]
         row["tip_error_mm"] = round(distances[-1] / MM, 6)
+    if task.branch_goal is not None and tips:
+        # Beside the scenario's branch criterion: the tip's branch and depth, and the
+        # paper's point criterion (within ε of the moved target point, no avoid sphere).
+        name, depth = task.tip_branch(tips[-1])
+        row["tip_branch"] = {"branch": name, "depth_mm": round(depth / MM, 3)}
+        point_error = float(np.linalg.norm(tips[-1] - task.point_target_W))
+        row["point_tip_error_mm"] = round(point_error / MM, 6)
+        row["point_success"] = bool(row["steps_run"] == n and not row["failure"] and
+                                    not entered_sphere and
+                                    point_error < task.tolerance_m)
     if not row["failure"]:
-        if distances[-1] < task.tolerance_m:
+        if task.reached(tips[-1], distances[-1]):
             row["success"] = True
         else:
             row["failure"] = _stall_text(world, anatomy, tips, distances, task.tolerance_m)

@@ -31,26 +31,27 @@ def axis_rows(rows, axis: str) -> list[dict]:
     return sorted(chosen, key=lambda r: r[axis])
 
 
-def tolerance_range(rows, axis: str):
-    """(lo, hi, open_lo, open_hi) of the contiguous success interval around 0, or None."""
+def tolerance_range(rows, axis: str, key: str = "success"):
+    """(lo, hi, open_lo, open_hi) of the contiguous success interval around 0, or None;
+    `key`: the row's success criterion (point_success: the paper's, beside a branch goal)."""
     line = axis_rows(rows, axis)
     values = [r[axis] for r in line]
     zero = next((i for i, v in enumerate(values) if abs(v) < 1e-9), None)
-    if zero is None or not line[zero]["success"]:
+    if zero is None or not line[zero].get(key):
         return None
     hi = zero
-    while hi + 1 < len(line) and line[hi + 1]["success"]:
+    while hi + 1 < len(line) and line[hi + 1].get(key):
         hi += 1
     lo = zero
-    while lo - 1 >= 0 and line[lo - 1]["success"]:
+    while lo - 1 >= 0 and line[lo - 1].get(key):
         lo -= 1
     return values[lo], values[hi], lo == 0, hi == len(line) - 1
 
 
-def tolerance_ranges(rows) -> dict:
+def tolerance_ranges(rows, key: str = "success") -> dict:
     out = {}
     for axis in AXES:
-        r = tolerance_range(rows, axis)
+        r = tolerance_range(rows, axis, key)
         out[axis] = None if r is None else [r[0], r[1]]
     return out
 
@@ -102,6 +103,8 @@ def write_results(out: Path, header: dict, rows: list[dict]) -> dict:
                 **header, "tolerance_ranges": tolerance_ranges(rows),
                 "range_details": range_details(rows), "paper_ranges": PAPER_RANGES,
                 "outcomes": failure_counts(rows), "rows": rows}
+    if any("point_success" in r for r in rows):  # a branch goal: the point criterion beside
+        document["point_tolerance_ranges"] = tolerance_ranges(rows, "point_success")
     (out / "study.json").write_text(json.dumps(document, indent=1))
     with open(out / "study.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, CSV_COLUMNS, extrasaction="ignore")
@@ -208,6 +211,12 @@ def summary_table(columns: dict[str, dict], title: str):
             cells.append(format_range(details["range"], axis, details) if details["swept"]
                          else "not swept")
         table.add_row(symbols[axis], *cells)
+    for axis in AXES:  # a branch goal's study: the paper's point criterion beside it
+        if all("point_tolerance_ranges" not in d for d in columns.values()):
+            break
+        cells = [format_range(d["point_tolerance_ranges"][axis], axis)
+                 if d.get("point_tolerance_ranges") else "" for d in columns.values()]
+        table.add_row(f"{symbols[axis]}, point goal", "", *cells)
     for key, label in (("points", "grid points"), ("successes", "successes")):
         table.add_row(label, "", *[str(_count(d, key)) for d in columns.values()])
     return table
