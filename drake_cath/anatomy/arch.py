@@ -115,7 +115,8 @@ class ArchParams:
     # Bovine only: the LCCA leaves the common trunk this far past the trunk's ostium.
     bovine_lcca_offset_mm: float = 7.0
     voxel_mm: float = 0.7
-    max_triangles: int = 50_000
+    # 54,000: the facet density of the 50,000 the arches had before the RCCA and RSA grew.
+    max_triangles: int = 54_000
     blend_mm: float = 2.5
 
 

@@ -3,7 +3,7 @@
 name: arch_bovine
 mesh: arch_bovine.obj
 units: mm
-sha256: d449634c0261475b2dd5a97ce6fa0623fd6913acfa05d0f1aebafaf85069dada
+sha256: 0aa593a9640a4688e69698234fe56e31122bc645321444a0c180a54fd1839b48
 start:
   point: [26.812, 22.498, -1.858]
   direction: [0.0, 0.0, 1.0]

@@ -3,7 +3,7 @@
 name: arch_type1
 mesh: arch_type1.obj
 units: mm
-sha256: 9b64ebf665e1a59179fb824ff388855231f0880decf602f5bdf6d71fa0ed0cc8
+sha256: 717373b8e91fb7a21bafa123fab1f0aec5bc2110d99f49483d1ec1a6bcdeaf7f
 start:
   point: [26.812, 22.498, -1.858]
   direction: [0.0, 0.0, 1.0]

@@ -3,7 +3,7 @@
 name: arch_type2
 mesh: arch_type2.obj
 units: mm
-sha256: 0f1193ef56514605c3bf0f0bf19e940f371c7833436e13e1afc8569f4c739a2b
+sha256: 7f52ca746d30d46608f502c010e16dd5375a4b69c079068f74e81d8f229a0da4
 start:
   point: [26.812, 22.498, -0.267]
   direction: [0.0, 0.0, 1.0]

@@ -3,7 +3,7 @@
 name: arch_type3
 mesh: arch_type3.obj
 units: mm
-sha256: a83fdf95cf7d3382273d5847006b3e2666818cc3da80fdc4ce3dc4097cf2d54c
+sha256: 8af192347c79d55fdccaa6d65f3ba85421b5905118cd5b9775b64a461121baf8
 start:
   point: [26.812, 22.498, -0.339]
   direction: [0.0, 0.0, 1.0]
