@@ -1,7 +1,8 @@
 """`drake-cath plan --scenario S --out DIR` (or `--anatomy A.yaml --target LCCA`, with the
 default tools, budgets and avoid regions: planning.targets): plan the tools' insertions and
-rotations to the goal, and write DIR/plan.json, DIR/tree.json (the explored tree), DIR/replay.html (Meshcat)
-and DIR/plan.png (the paper's Fig. 4 views). Exit 0 only when the goal was reached."""
+rotations to the goal, and write DIR/plan.json, DIR/tree.json (the explored tree),
+DIR/replay.html (Meshcat) and DIR/plan.png (the paper's Fig. 4 views). Exit 0 only when the
+goal was reached."""
 
 import argparse
 import math
