@@ -11,7 +11,8 @@ Arch type (Casserly's classification, as used by Madhwal et al. 2008, J Invasive
 20:200-204): the vertical distance from the top of the arch's outer curvature down to the
 origin of the brachiocephalic artery (BCA), in left common carotid (LCCA) diameters:
 type I < 1, type II 1-2, type III > 2. Bovine: BCA and LCCA share one origin (Layton et al.
-2006, AJNR 27:1541), here with the LCCA leaving the common trunk.
+2006, AJNR 27:1541), here with the LCCA leaving the common trunk. The BCA bifurcates at its
+end into the right common carotid (RCCA) and the right subclavian (RSA).
 
 Dimensions (lumen diameters):
 - Aorta, Hager et al. 2002 (J Thorac Cardiovasc Surg 123:1060, helical CT, 70 adults):
@@ -62,6 +63,10 @@ R_DIAPHRAGM_MM = 24.3 / 2
 # Avoid spheres sit on a branch's axis with radius = lumen radius + this, so they span the
 # branch's whole cross-section (the stEVE anatomy YAML uses the same rule).
 AVOID_MARGIN_MM = 1.0
+# The branch labels' centrelines are written at this spacing (drake_cath.anatomy.branches).
+CENTERLINE_SPACING_MM = 1.0
+# The RCCA's and RSA's landmark points (the YAML's branches[].point): this far past the ostium.
+RIGHT_BRANCH_POINT_MM = 10.0
 
 
 @dataclasses.dataclass
@@ -101,10 +106,17 @@ class ArchParams:
         "LCCA", 7.5 / 2, 60.0, 5.0, (0.15, 0.1, 1.0)))
     lsa: BranchParams = dataclasses.field(default_factory=lambda: BranchParams(
         "LSA", 9.5 / 2, 40.0, 20.0, (1.0, 0.2, 0.35), turn_mm=30.0))
+    # The BCA bifurcates at its end into the right common carotid (on up, beside the trachea)
+    # and the right subclavian (toward the right arm), mirroring the LCCA and the LSA.
+    rcca: BranchParams = dataclasses.field(default_factory=lambda: BranchParams(
+        "RCCA", 7.5 / 2, 60.0, -5.0, (-0.15, 0.1, 1.0)))
+    rsa: BranchParams = dataclasses.field(default_factory=lambda: BranchParams(
+        "RSA", 9.5 / 2, 40.0, -60.0, (-1.0, 0.2, 0.35), turn_mm=20.0))
     # Bovine only: the LCCA leaves the common trunk this far past the trunk's ostium.
     bovine_lcca_offset_mm: float = 7.0
     voxel_mm: float = 0.7
-    max_triangles: int = 50_000
+    # 54,000: the facet density of the 50,000 the arches had before the RCCA and RSA grew.
+    max_triangles: int = 54_000
     blend_mm: float = 2.5
 
 
@@ -228,6 +240,8 @@ def build_geometry(p: ArchParams) -> ArchGeometry:
     branches["LCCA"], ostia["LCCA"] = lcca, lcca_ostium
     i = int(np.searchsorted(s_aorta, s_bca + p.lsa_spacing_mm))
     branches["LSA"], ostia["LSA"] = branch_tube(p.lsa, aorta.points_mm[i], aorta, u_A)
+    for bp in (p.rcca, p.rsa):
+        branches[bp.name], ostia[bp.name] = branch_tube(bp, bca.points_mm[-1], bca, u_A)
     geometry = ArchGeometry(p, u_A, aorta, s_aorta, arch_range, branches, ostia,
                             top_z - bca.points_mm[bca_ostium, 2], {})
     geometry.landmarks = _landmarks(geometry)
@@ -261,10 +275,24 @@ def _landmarks(g: ArchGeometry) -> dict:
         "target": dict(point=_point_past_ostium(g, "LCCA", p.target_depth_mm)),
         "avoid_LSA": dict(point=_point_past_ostium(g, "LSA", p.avoid_depth_mm)),
         "avoid_BCA": dict(point=_point_past_ostium(g, "BCA", p.avoid_depth_mm)),
+        "RCCA": dict(point=_point_past_ostium(g, "RCCA", RIGHT_BRANCH_POINT_MM)),
+        "RSA": dict(point=_point_past_ostium(g, "RSA", RIGHT_BRANCH_POINT_MM)),
         "ascending_aorta": dict(point=aorta.points_mm[i_asc], radius=aorta.radii_mm[i_asc]),
         "aortic_arch": dict(point=aorta.points_mm[i_apex], radius=aorta.radii_mm[i_apex]),
     }
     return landmarks
+
+
+def branch_parent(p: ArchParams, name: str) -> str:
+    if name in ("RCCA", "RSA") or (name == "LCCA" and p.arch_type == "bovine"):
+        return "BCA"
+    return "aorta"
+
+
+def _centerline_mm(points: np.ndarray) -> list[list[float]]:
+    """A centreline for the YAML's branch labels: every CENTERLINE_SPACING_MM, 0.01 mm."""
+    resampled, _ = resample_polyline(points, CENTERLINE_SPACING_MM)
+    return [[round(float(x), 2) + 0.0 for x in q] for q in resampled]
 
 
 def anatomy_dict(g: ArchGeometry, mesh_file: str, sha256: str) -> dict:
@@ -289,9 +317,15 @@ def anatomy_dict(g: ArchGeometry, mesh_file: str, sha256: str) -> dict:
              radius_mm=round(float(lm["aortic_arch"]["radius"]), 2)),
         dict(name="descending_aorta", point=r(lm["start"]["point"]),
              radius_mm=round(float(lm["start"]["radius"]), 2)),
-        dict(name="BCA", point=r(lm["avoid_BCA"]["point"]), radius_mm=p.bca.radius_mm),
-        dict(name="LCCA", point=r(lm["target"]["point"]), radius_mm=p.lcca.radius_mm),
-        dict(name="LSA", point=r(lm["avoid_LSA"]["point"]), radius_mm=p.lsa.radius_mm),
+        dict(name="aorta", point=r(lm["aortic_arch"]["point"]),
+             radius_mm=round(float(lm["aortic_arch"]["radius"]), 2), parent=None,
+             centerline=_centerline_mm(g.aorta.points_mm)),
+        *[dict(name=name, point=r(lm[landmark]["point"]), radius_mm=bp.radius_mm,
+               parent=branch_parent(p, name),
+               centerline=_centerline_mm(g.branches[name].points_mm[g.ostium_index[name]:]))
+          for name, landmark, bp in (("BCA", "avoid_BCA", p.bca), ("LCCA", "target", p.lcca),
+                                     ("LSA", "avoid_LSA", p.lsa), ("RCCA", "RCCA", p.rcca),
+                                     ("RSA", "RSA", p.rsa))],
     ]
     return dict(
         name=FILE_STEMS[p.arch_type],
@@ -341,7 +375,7 @@ def generate(arch_type: str, out_stem, voxel_mm: float | None = None) -> dict:
 
 
 def check_landmarks_inside(g: ArchGeometry, mesh: trimesh.Trimesh) -> None:
-    names = ["start", "target", "avoid_LSA", "avoid_BCA"]
+    names = ["start", "target", "avoid_LSA", "avoid_BCA", "RCCA", "RSA"]
     points = np.array([g.landmarks[n]["point"] for n in names])
     depth = trimesh.proximity.signed_distance(mesh, points)  # positive inside
     for name, d in zip(names, depth):
