@@ -355,13 +355,18 @@ class GrblClient:
             return True
         if kind == "error":
             raise GrblError(value, line)
+        self._raise_if_interrupted(kind, value, line)
+        self._check_lost()
+        return False
+
+    @staticmethod
+    def _raise_if_interrupted(kind, value, line):
+        """An alarm, or a reset (its banner), while `line` waits for its answer ends the wait."""
         if kind == "alarm":
             raise GrblAlarm(value)
         if kind == "banner":
             raise ActuationError(f"the controller reset itself while '{line}' was pending "
                                  f"({value}): check its power and the USB cable.")
-        self._check_lost()
-        return False
 
     def _wait_response(self, timeout_s, poll_status_s, on_status, line):
         deadline = time.monotonic() + timeout_s
@@ -384,11 +389,7 @@ class GrblClient:
                 continue
             if kind in ("ok", "error"):
                 return kind, value
-            if kind == "alarm":
-                raise GrblAlarm(value)
-            if kind == "banner":
-                raise ActuationError(f"the controller reset itself while '{line}' was pending "
-                                     f"({value}): check its power and the USB cable.")
+            self._raise_if_interrupted(kind, value, line)
             self._check_lost()
 
     # -- queries ---------------------------------------------------------------------------
