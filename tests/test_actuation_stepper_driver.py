@@ -16,7 +16,7 @@ from drake_cath.actuation.grbl_codes import PlanRefused
 from drake_cath.actuation.grbl_settings import load_checked_robot
 from drake_cath.actuation.run_log import RunLog, read_log
 from drake_cath.actuation.session import GrblSession, open_session
-from drake_cath.actuation.stepper_driver import StepperDriver, plan_configurations_m_rad
+from drake_cath.actuation.stepper_driver import StepperDriver
 from drake_cath.actuation.synthetic_plan import synthetic_guidewire_plan, two_tool_plan
 from drake_cath.cli import main
 from drake_cath.core.paths import HARDWARE_DIR
@@ -44,7 +44,7 @@ def zero_order_hold(values: np.ndarray, dt: float) -> TrajectorySource:
 
 def test_driver_executes_every_plan_step(mechanism, tmp_path):
     plan = synthetic_guidewire_plan()
-    q = plan_configurations_m_rad(plan)
+    q = plan.configurations_m_rad()
     assert q.shape == (12, 4)
     assert q[5, 0] == pytest.approx(17 * 1.25e-3) and q[5, 1] == pytest.approx(math.pi / 3)
     builder = DiagramBuilder()
@@ -70,7 +70,7 @@ def test_driver_executes_every_plan_step(mechanism, tmp_path):
 
 def test_driver_refuses_a_configuration_that_is_not_the_plan(mechanism, tmp_path):
     plan = synthetic_guidewire_plan()
-    q = plan_configurations_m_rad(plan)
+    q = plan.configurations_m_rad()
     wrong = q[1].copy()
     wrong[0] += 0.5e-3  # half a millimetre beyond plan step 1
     builder = DiagramBuilder()
@@ -100,7 +100,7 @@ def test_driver_refuses_a_plan_that_moves_the_catheter(mechanism, tmp_path):
 
 def test_hardware_driver_needs_the_operator_at_v0(mechanism, tmp_path):
     plan = synthetic_guidewire_plan()
-    q = plan_configurations_m_rad(plan)
+    q = plan.configurations_m_rad()
     builder = DiagramBuilder()
     configuration = builder.AddSystem(ConstantVectorSource(q[0]))
     step = builder.AddSystem(ConstantVectorSource([0.0]))
@@ -140,7 +140,7 @@ def test_each_context_is_a_run_from_v0(mechanism, tmp_path):
     """The driver keeps its run in the Context: after the operator puts the robot back at V(0),
     a new Context replays the plan on the same diagram and session."""
     plan = synthetic_guidewire_plan()
-    q = plan_configurations_m_rad(plan)
+    q = plan.configurations_m_rad()
     builder = DiagramBuilder()
     configuration = builder.AddSystem(zero_order_hold(q, 1.0))
     step = builder.AddSystem(zero_order_hold(np.arange(len(q), dtype=float)[:, None], 1.0))
@@ -171,7 +171,7 @@ def test_diagram_run_sends_what_execute_sends_on_two_boards(tmp_path):
     execute_log = tmp_path / "execute.jsonl"
     assert main(["execute", str(path), "--simulator", "--yes", "--robot", robot.path,
                  "--simulator-time-scale", "0.02", "--log", str(execute_log)]) == 0
-    q = plan_configurations_m_rad(plan)
+    q = plan.configurations_m_rad()
     builder = DiagramBuilder()
     configuration = builder.AddSystem(zero_order_hold(q, 1.0))
     step = builder.AddSystem(zero_order_hold(np.arange(len(q), dtype=float)[:, None], 1.0))

@@ -20,18 +20,6 @@ from drake_cath.core.robot import INSERTION, Robot
 from drake_cath.core.units import MM
 
 
-def plan_configurations_m_rad(plan: Plan) -> np.ndarray:
-    """(num_steps, 2 * num_tools): each step's [insertion (m, δ = M·l), rotation (rad)] per
-    tool."""
-    rows = []
-    for step in plan.steps:
-        row = []
-        for segments, rotation in zip(step.segments, step.rotation_deg):
-            row += [segments * plan.segment_length_mm * MM, math.radians(rotation)]
-        rows.append(row)
-    return np.array(rows)
-
-
 class StepperDriver(LeafSystem):
     """Executes the plan's steps on every board of `session`, one step (its quasi-static
     sub-steps) per change of `plan_step`.
@@ -66,7 +54,7 @@ class StepperDriver(LeafSystem):
                  operator_confirmed_at_v0: bool = False, period_s: float = 0.05):
         super().__init__()
         self._program = build_program(plan, robot)  # refuses unsafe plans up front
-        self._configurations = plan_configurations_m_rad(plan)
+        self._configurations = plan.configurations_m_rad()
         self._session = session
         self._confirmed = operator_confirmed_at_v0 or not session.hardware
         width = self._configurations.shape[1]
