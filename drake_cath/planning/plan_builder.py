@@ -20,7 +20,7 @@ from drake_cath.planning.planner import (
 )
 
 
-def _mm(v, decimals: Optional[int] = 6) -> list[float]:
+def mm_list(v, decimals: Optional[int] = 6) -> list[float]:
     return [float(x) / MM if decimals is None else round(float(x) / MM, decimals) for x in v]
 
 
@@ -37,7 +37,7 @@ def plan_header(anatomy, statics, task: Task, anatomy_yaml: Optional[str] = None
         tools=[{"name": t.name, "kind": t.kind, "outer_diameter_mm": t.outer_diameter_mm,
                 "travel_mm": t.travel_mm} for t in statics.tools],
         anatomy=header_anatomy,
-        start={"point_mm": _mm(statics.p_WB),
+        start={"point_mm": mm_list(statics.p_WB),
                "direction": [round(float(x), 9) for x in statics.R_WB[:, 2]],
                "bend_reference": [round(float(x), 9) for x in statics.R_WB[:, 0]]},
         goal=task.goal_record())
@@ -48,7 +48,7 @@ def plan_step(segments, rotations_rad, result, segment_length_mm: float,
     return PlanStep(segments=[int(m) for m in segments],
                     insertion_mm=[round(m * segment_length_mm, 9) for m in segments],
                     rotation_deg=[round(math.degrees(t), 9) for t in rotations_rad],
-                    tip_mm=_mm(result.p_tip_W, tip_decimals), energy_J=float(result.energy_J),
+                    tip_mm=mm_list(result.p_tip_W, tip_decimals), energy_J=float(result.energy_J),
                     contacts=int(len(result.contact_nodes)))
 
 

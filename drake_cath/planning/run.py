@@ -20,7 +20,7 @@ import numpy as np
 from drake_cath.core.plan_file import Plan
 from drake_cath.core.units import MM
 from drake_cath.planning.guided import GuidedSearch, build_geodesic
-from drake_cath.planning.plan_builder import _mm, make_plan
+from drake_cath.planning.plan_builder import make_plan, mm_list
 from drake_cath.planning.planner import PlanningResult, iter_replay, replay_steps
 from drake_cath.planning.rrt import PaperRRT
 from drake_cath.planning.scenario import Scenario
@@ -159,14 +159,14 @@ def tree_dict(result: PlanningResult, plan_file: Plan) -> dict:
         "target_mm": plan_file.goal["target_mm"], "tolerance_mm": plan_file.goal["tolerance_mm"],
         "nodes": [{"id": n.index, "parent": n.parent, "segments": list(n.segments),
                    "rotation_deg": [round(math.degrees(t), 6) for t in n.rotations_rad],
-                   "tip_mm": _mm(n.tip_W), "distance_mm": round(n.distance_m / MM, 6),
+                   "tip_mm": mm_list(n.tip_W), "distance_mm": round(n.distance_m / MM, 6),
                    "penetration_mm": round(n.penetration_m / MM, 6),
                    "on_path": n.index in path, "discarded": n.index in result.discarded}
                   for n in result.nodes],
         "attempts": [{"parent": a.parent, "segments": list(a.segments),
                       "rotation_deg": [round(math.degrees(t), 6) for t in a.rotations_rad],
                       "accepted": a.accepted, "reason": a.reason, "node": a.node,
-                      "tip_mm": None if a.tip_W is None else _mm(a.tip_W)}
+                      "tip_mm": None if a.tip_W is None else mm_list(a.tip_W)}
                      for a in result.attempts],
     }
 
