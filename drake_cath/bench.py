@@ -50,6 +50,8 @@ def register(subparsers):
                    help=f"which suites (default: all): {', '.join(SUITES)}")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--repeats", type=int, default=5, help="runs per median")
+    p.add_argument("--anatomy", action="append", metavar="YAML",
+                   help="sdf suite: also bench this anatomy (repeatable)")
     p.set_defaults(func=run)
 
 

@@ -15,10 +15,11 @@ REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / "models" / "scenarios"
 
 
-@pytest.mark.parametrize("name", ["lcca_default", "lcca_type2", "lcca_type3", "lcca_bovine",
-                                  "lcca_steve"])
-def test_lcca_scenarios_name_the_four_axis_robot(name):
-    scenario = load_scenario(SCENARIOS / f"{name}.yaml")
+@pytest.mark.parametrize("path", [SCENARIOS / f"{name}.yaml" for name in
+                                  ("lcca_default", "lcca_type2", "lcca_type3", "lcca_bovine")]
+                         + [REPO / "tests" / "data" / "lcca_steve.yaml"], ids=lambda p: p.stem)
+def test_lcca_scenarios_name_the_four_axis_robot(path):
+    scenario = load_scenario(path)
     robot = scenario.robot_spec()
     assert robot.name == "four_axis_robot"
     tools = scenario.tool_specs()

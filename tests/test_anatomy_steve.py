@@ -15,7 +15,7 @@ from drake_cath.core.units import MM
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "anatomy" / "stEVE_dualdevicenav"
-YAML = ROOT / "models" / "anatomy" / "stEVE_dualdevicenav.yaml"
+YAML = ROOT / "tests" / "data" / "stEVE_dualdevicenav.yaml"
 pytestmark = pytest.mark.skipif(not SHARED.is_dir(), reason="../shared/anatomy is absent")
 
 # shared/anatomy/README.md: VMTK centerline points (mesh frame, mm) and lumen radii.

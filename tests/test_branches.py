@@ -101,7 +101,7 @@ def test_lookup_is_fast_enough_for_every_node():
 
 @needs_steve
 def test_steve_tree_labels_from_its_slicer_curves():
-    spec = load_anatomy_spec(MODELS / "stEVE_dualdevicenav.yaml")
+    spec = load_anatomy_spec(Path(__file__).parent / "data" / "stEVE_dualdevicenav.yaml")
     branches = branch_map(spec)
     assert {"aorta", "BCA", "LCCA", "LSA", "RCCA", "RSA"} <= set(branches.names)
     assert branches.line("RCCA").parent == "BCA" and branches.line("RSA").parent == "BCA"

@@ -258,7 +258,7 @@ def test_steve_needs_its_own_frame(tmp_path, capsys):
     file's frame is accepted and puts +b along -x."""
     from drake_cath.planning.scenario import load_scenario
     from drake_cath.study.replay import plan_from_controls
-    scenario = REPO / "models" / "scenarios" / "lcca_steve.yaml"
+    scenario = REPO / "tests" / "data" / "lcca_steve.yaml"
     s = load_scenario(scenario)
     plan = tmp_path / "v0.json"
     plan_from_controls(s, [s.initial_segments()], [[0.0] * len(s.tools)], plan)

@@ -1,6 +1,7 @@
 """`drake-cath bench sdf`: the smooth signed distance against the exact mesh queries.
 
-For the default arch and the stEVE tree (when ../shared is there), in one run: a fresh
+For the default arch and each `--anatomy YAML` given (e.g. one `drake-cath anatomy prepare`
+wrote for a patient mesh), in one run: a fresh
 build of the field (no cache), µs per point of one vectorised call of the smooth field on
 points within 3 mm of the wall, µs per point of Drake's exact QueryObject query on a subset
 (and of libigl's, which builds the field), their ratio, the field's largest error against
@@ -11,6 +12,7 @@ import resource
 import statistics
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 import trimesh
@@ -18,14 +20,11 @@ import trimesh
 from drake_cath.anatomy.anatomy import load_anatomy
 from drake_cath.anatomy.scene import DrakeExactDistance
 from drake_cath.anatomy.spec import load_anatomy_spec
+from drake_cath.core.errors import DrakeCathError
 from drake_cath.core.paths import REPO_DIR
 from drake_cath.core.units import MM
 
-ROOT = REPO_DIR
-ANATOMIES = {
-    "arch_type1": ROOT / "models" / "anatomy" / "arch_type1.yaml",
-    "stEVE_dualdevicenav": ROOT / "models" / "anatomy" / "stEVE_dualdevicenav.yaml",
-}
+DEFAULT_ANATOMY = REPO_DIR / "models" / "anatomy" / "arch_type1.yaml"
 
 
 def wall_points(anatomy, n: int, depth_m: float = 3 * MM, seed: int = 0) -> np.ndarray:
@@ -119,13 +118,13 @@ def bench_anatomy(yaml_path, repeats=5, points=20000, drake_points=400) -> dict:
 def run(args) -> dict:
     repeats = getattr(args, "repeats", 5)
     results = {}
-    for name, path in ANATOMIES.items():
+    for path in [DEFAULT_ANATOMY, *map(Path, getattr(args, "anatomy", None) or [])]:
         try:
             if not load_anatomy_spec(path).mesh_path().is_file():
-                results[name] = {"skipped": "mesh not found"}
+                results[path.stem] = {"skipped": "mesh not found"}
                 continue
-        except Exception as e:  # noqa: BLE001 - a missing anatomy only skips its row
-            results[name] = {"skipped": str(e)}
+        except DrakeCathError as e:  # a missing anatomy only skips its row
+            results[path.stem] = {"skipped": str(e)}
             continue
-        results[name] = bench_anatomy(path, repeats=repeats)
+        results[path.stem] = bench_anatomy(path, repeats=repeats)
     return results

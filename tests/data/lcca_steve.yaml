@@ -1,3 +1,5 @@
+# Test data: the tests' stEVE scenario, beside the hand-made anatomy YAML it names. A user
+# plans the same tree from its OBJ with `drake-cath anatomy prepare` (models/anatomy/README.md).
 # The paper's first task (Tamhankar & Pittiglio, sec. IV): from the descending aorta into the
 # left common carotid artery (LCCA) without entering the left subclavian (LSA), on the
 # stEVE patient tree (its mesh is read from ../shared, which must sit beside the repository).
@@ -14,7 +16,7 @@
 #   the wire by its 15 mm curve passes under the LSA. So tool 2 is the angled catheter, 15 mm
 #   ahead of the wire at V(0), and the planner moves both (the paper moved only the wire).
 name: lcca_steve
-anatomy: ../anatomy/stEVE_dualdevicenav.yaml
+anatomy: stEVE_dualdevicenav.yaml
 tools: [radifocus_glidewire_035, vertebral_catheter_5f]
 segment_length_mm: 1.25
 # The goal as the paper's experiments counted success (drake_cath.planning.goals): the tip in

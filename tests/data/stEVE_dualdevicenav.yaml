@@ -1,3 +1,5 @@
+# Test data (tests skip without ../shared): a user prepares the same OBJ with
+# `drake-cath anatomy prepare` instead (models/anatomy/README.md).
 # The stEVE dual-device navigation vessel tree (lkarstensen/stEVE_bench, data/dualdevicenav,
 # commit 1c7640e, MIT): a real, coarse patient segmentation from the groin to the circle of
 # Willis, read in place from ../shared (never copied into the project). Its triangles wind
