@@ -286,6 +286,31 @@ def cache_dir() -> Path:
     return Path(root) / "centerlines"
 
 
+def lines_cache_path(digest: str, seeds_mm: np.ndarray, settings: list, prefix: str = "") -> Path:
+    """Where VMTK lines for this mesh (its digest), these seeds and settings are cached."""
+    h = hashlib.sha256(digest.encode())
+    h.update(np.round(seeds_mm, 4).tobytes())
+    h.update(json.dumps(settings).encode())
+    return cache_dir() / f"{prefix}{h.hexdigest()[:24]}.npz"
+
+
+def load_cached_lines(path: Path):
+    """(lines, the other arrays saved with them), or None when nothing is cached there."""
+    if not path.is_file():
+        return None
+    data = np.load(path, allow_pickle=False)
+    lines = [Centerline(str(n), data[f"p{i}"], data[f"r{i}"]) for i, n in enumerate(data["names"])]
+    line_keys = {"names"} | {f"{c}{i}" for i in range(len(lines)) for c in "pr"}
+    return lines, {k: data[k] for k in data.files if k not in line_keys}
+
+
+def save_cached_lines(path: Path, lines: list, **extra):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = {f"p{i}": c.points_mm for i, c in enumerate(lines)}
+    arrays.update({f"r{i}": c.radii_mm for i, c in enumerate(lines)})
+    np.savez(path, names=np.array([c.name for c in lines]), **extra, **arrays)
+
+
 def extract_centerlines(mesh_mm: trimesh.Trimesh, source_mm, targets_mm: dict,
                         voxel_mm: float = DEFAULT_VOXEL_MM, region: str = "seeds",
                         digest: str | None = None, use_cache: bool = True) -> list[Centerline]:
@@ -297,24 +322,17 @@ def extract_centerlines(mesh_mm: trimesh.Trimesh, source_mm, targets_mm: dict,
     else:
         box = None
     key = None
-    if use_cache:
-        h = hashlib.sha256()
-        h.update((digest or "").encode())
-        h.update(np.round(seeds, 4).tobytes())
-        h.update(json.dumps([list(targets_mm), voxel_mm, region, REGION_MARGIN_MM]).encode())
-        key = cache_dir() / f"{h.hexdigest()[:24]}.npz"
-        if digest and key.is_file():
-            data = np.load(key, allow_pickle=False)
-            return [Centerline(str(n), data[f"p{i}"], data[f"r{i}"])
-                    for i, n in enumerate(data["names"])]
+    if use_cache and digest:
+        key = lines_cache_path(digest, seeds, [list(targets_mm), voxel_mm, region,
+                                               REGION_MARGIN_MM])
+        cached = load_cached_lines(key)
+        if cached is not None:
+            return cached[0]
     _require_vmtk()
     remeshed = voxel_remesh(mesh_mm, voxel_mm, box, keep_near=seeds)
     lines = vmtk_centerlines(remeshed, source_mm, targets_mm)
-    if key is not None and digest:
-        key.parent.mkdir(parents=True, exist_ok=True)
-        arrays = {f"p{i}": c.points_mm for i, c in enumerate(lines)}
-        arrays.update({f"r{i}": c.radii_mm for i, c in enumerate(lines)})
-        np.savez(key, names=np.array([c.name for c in lines]), **arrays)
+    if key is not None:
+        save_cached_lines(key, lines)
     return lines
 
 

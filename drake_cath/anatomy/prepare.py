@@ -20,8 +20,6 @@ All lengths here are mm in the mesh's own frame (the anatomy frame A).
 """
 
 import dataclasses
-import hashlib
-import json
 import os
 from pathlib import Path
 from typing import Optional
@@ -233,16 +231,13 @@ def vmtk_lines(mesh_mm, source, targets, r_min, digest="", use_cache=True):
     seeds = np.vstack([source, *targets.values()])
     key = None
     if use_cache and digest:
-        h = hashlib.sha256(digest.encode())
-        h.update(np.round(seeds, 4).tobytes())
-        h.update(json.dumps([list(targets), VMTK_MAX_FACES, COARSE_EDGE_FRACTION,
-                             cl.DEFAULT_VOXEL_MM, cl.REGION_MARGIN_MM]).encode())
-        key = cl.cache_dir() / f"prepare-{h.hexdigest()[:24]}.npz"
-        if key.is_file():
-            data = np.load(key, allow_pickle=False)
-            lines = [cl.Centerline(str(n), data[f"p{i}"], data[f"r{i}"])
-                     for i, n in enumerate(data["names"])]
-            return lines, bool(data["remeshed"]), str(data["how"])
+        key = cl.lines_cache_path(digest, seeds, [list(targets), VMTK_MAX_FACES,
+                                                  COARSE_EDGE_FRACTION, cl.DEFAULT_VOXEL_MM,
+                                                  cl.REGION_MARGIN_MM], prefix="prepare-")
+        cached = cl.load_cached_lines(key)
+        if cached is not None:
+            lines, extra = cached
+            return lines, bool(extra["remeshed"]), str(extra["how"])
     cl._require_vmtk()
     surface = mesh_mm if len(mesh_mm.faces) <= VMTK_MAX_FACES else \
         decimate(mesh_mm, VMTK_MAX_FACES)
@@ -267,11 +262,7 @@ def vmtk_lines(mesh_mm, source, targets, r_min, digest="", use_cache=True):
     with cl.stdout_to_stderr():
         lines = cl.vmtk_centerlines(surface, source, targets)
     if key is not None:
-        key.parent.mkdir(parents=True, exist_ok=True)
-        arrays = {f"p{i}": c.points_mm for i, c in enumerate(lines)}
-        arrays.update({f"r{i}": c.radii_mm for i, c in enumerate(lines)})
-        np.savez(key, names=np.array([c.name for c in lines]), remeshed=remesh,
-                 how=np.array(how), **arrays)
+        cl.save_cached_lines(key, lines, remeshed=remesh, how=np.array(how))
     return lines, remesh, how
 
 
