@@ -25,6 +25,7 @@ from drake_cath.anatomy.centerlines import (branch_radii, centerline_polylines,
 from drake_cath.anatomy.branches import branch_map
 from drake_cath.anatomy.spec import load_anatomy_spec
 from drake_cath.core.errors import ConfigError, DrakeCathError
+from drake_cath.core.goal_defaults import DEFAULT_DEPTH_MM
 from drake_cath.core.units import MM
 from drake_cath.planning.targets import (
     DEFAULT_INITIAL_INSERTION_MM,
@@ -316,11 +317,11 @@ def run_prepare(args) -> int:
     spec = load_anatomy_spec(out)
     branches = branch_map(spec)
     start = np.asarray(prep.start_mm)
-    distances = {n: branches.path_length_mm(start, n, prepare.TARGET_DEPTH_MM)
+    distances = {n: branches.path_length_mm(start, n, DEFAULT_DEPTH_MM)
                  for n in prepare.ARCH_BRANCHES if branches.has(n)}
     if args.target in branches.names and args.target not in distances:
         distances[args.target] = branches.path_length_mm(start, args.target,
-                                                         prepare.TARGET_DEPTH_MM)
+                                                         DEFAULT_DEPTH_MM)
     initial, short = _initial_insertion(distances[args.target], prep.straight_mm)
     if short:
         prep.warnings.append(short)

@@ -12,7 +12,7 @@ centrelines and radii, branch labels and the task's landmarks (`drake-cath anato
    generated arches' definition. Depths are measured from the ostium.
 4. Landmarks: the introducer on the aorta's centreline START_BELOW_LSA_MM below the LSA's
    origin, along the tangent toward the arch, bending toward the arch apex; a default
-   target per branch TARGET_DEPTH_MM past its ostium; avoid spheres AVOID_DEPTH_MM past the
+   target per branch DEFAULT_DEPTH_MM past its ostium; avoid spheres AVOID_DEPTH_MM past the
    default target's siblings' ostia. Each branch's usable length is its centreline's, which
    ends about one lumen radius short of the branch's cap (or open end).
 
@@ -38,12 +38,12 @@ from drake_cath.anatomy.arch import AVOID_MARGIN_MM
 from drake_cath.anatomy.arch_mesh import decimate, resample_polyline
 from drake_cath.anatomy.mesh_io import MM_PER_UNIT, file_digest
 from drake_cath.core.errors import AnatomyError
+from drake_cath.core.goal_defaults import DEFAULT_DEPTH_MM
 
 # The paper's start (sec. IV), as the generated arches place it (arch.ArchParams): on the
 # descending aorta's centreline this far below the LSA's ostium along the superior axis.
 START_BELOW_LSA_MM = 45.0
-# The default goal depth of `plan --target` (drake_cath.planning.goals.DEFAULT_DEPTH_MM).
-TARGET_DEPTH_MM = 20.0
+# Avoid spheres are centred this far past each ostium.
 AVOID_DEPTH_MM = 10.0
 # VMTK runs this far into each branch past its origin, and this far below the start.
 VMTK_DEPTH_MM = 60.0
@@ -218,9 +218,9 @@ def prepare(mesh_mm: trimesh.Trimesh, superior=None, digest: str = "",
                     f"mm, straight clearance {straight:.0f} mm ahead; bend reference toward "
                     f"the arch apex")
     for name, b in result.items():
-        if name in ARCH_BRANCHES and b.length_mm < TARGET_DEPTH_MM:
+        if name in ARCH_BRANCHES and b.length_mm < DEFAULT_DEPTH_MM:
             warnings.append(f"{name} is usable for only {b.length_mm:.0f} mm past its ostium "
-                            f"(< the default target depth {TARGET_DEPTH_MM:.0f} mm)")
+                            f"(< the default target depth {DEFAULT_DEPTH_MM:.0f} mm)")
     return Prepared(result, start, direction, bend, apex, labels.superior, labels, remesh,
                     straight, evidence, warnings)
 
@@ -335,7 +335,7 @@ def _branches_from_lines(sk, named, vmtk, warnings) -> dict:
             b = PreparedBranch(name, branch.parent, np.vstack([pts, tail]),
                                np.concatenate([radii, tail_r]), line.points_mm[origin])
         s = _arclength(b.centerline_mm)
-        b.radius_mm = float(np.median(b.radii_mm[s <= max(TARGET_DEPTH_MM, s[1])]))
+        b.radius_mm = float(np.median(b.radii_mm[s <= max(DEFAULT_DEPTH_MM, s[1])]))
         out[name] = b
     return out
 
@@ -361,7 +361,7 @@ def anatomy_dict(prep: Prepared, mesh_path: Path, out_yaml: Path, units: str,
     mesh_rel = Path(_relative(mesh_path, out_yaml.parent))
     branches = []
     for n, x in b.items():
-        entry = dict(name=n, point=r(x.at_depth(TARGET_DEPTH_MM) if x.parent else
+        entry = dict(name=n, point=r(x.at_depth(DEFAULT_DEPTH_MM) if x.parent else
                                      prep.apex_mm),
                      radius_mm=round(x.radius_mm, 2), parent=x.parent,
                      centerline=line(x.centerline_mm))
@@ -376,7 +376,7 @@ def anatomy_dict(prep: Prepared, mesh_path: Path, out_yaml: Path, units: str,
         start=dict(point=r(prep.start_mm), direction=[round(float(v), 4) for v in
                                                       prep.direction],
                    bend_reference=[round(float(v), 4) for v in prep.bend_reference]),
-        target=dict(point=r(b[target].at_depth(TARGET_DEPTH_MM)), tolerance_mm=2.0,
+        target=dict(point=r(b[target].at_depth(DEFAULT_DEPTH_MM)), tolerance_mm=2.0,
                     branch=target),
         avoid=[dict(name=n, center=r(b[n].at_depth(AVOID_DEPTH_MM)),
                     radius_mm=round(b[n].radius_mm + AVOID_MARGIN_MM, 2)) for n in siblings],
@@ -479,14 +479,14 @@ def review_png(prep: Prepared, mesh_mm: trimesh.Trimesh, path, title: str) -> No
             if x.parent:
                 o = x.centerline_mm[0] @ axes[[h, 2]].T
                 ax.plot(*o, "o", color=colours(k % 10), markersize=5)
-                t = x.at_depth(TARGET_DEPTH_MM) @ axes[[h, 2]].T
+                t = x.at_depth(DEFAULT_DEPTH_MM) @ axes[[h, 2]].T
                 ax.plot(*t, "x", color=colours(k % 10), markersize=6)
         s = prep.start_mm @ axes[[h, 2]].T
         d = prep.direction @ axes[[h, 2]].T
         ax.annotate("start", s, xytext=(5, -10), textcoords="offset points", fontsize=8)
         ax.annotate("", s + 20 * d, s, arrowprops=dict(arrowstyle="->", color="tab:green"))
         ax.set_aspect("equal")
-        ax.set_title(f"{title}: {title_v} (o ostium, x target {TARGET_DEPTH_MM:.0f} mm)")
+        ax.set_title(f"{title}: {title_v} (o ostium, x target {DEFAULT_DEPTH_MM:.0f} mm)")
         ax.set_xlabel({0: "patient right -> left (mm)", 1: "anterior -> posterior (mm)"}[h])
         ax.set_ylabel("superior (mm)")
     views[0].legend(fontsize=7, loc="best")

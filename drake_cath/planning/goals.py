@@ -23,14 +23,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from drake_cath.core.errors import PlanningError
+from drake_cath.core.goal_defaults import DEFAULT_BEYOND_MM, DEFAULT_DEPTH_MM
 from drake_cath.core.units import MM
 
 # The targets `drake-cath plan --target` knows (supra-aortic branches).
 TARGETS = ("LCCA", "RCCA", "LSA", "RSA", "BCA")
-# Defaults of `--target`: the tip this deep into the target branch, avoid regions entered
-# this deep into a sibling.
-DEFAULT_DEPTH_MM = 20.0
-DEFAULT_BEYOND_MM = 3.0
 
 
 @dataclasses.dataclass
