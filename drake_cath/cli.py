@@ -2,28 +2,32 @@
 `register(subparsers)`; user errors print as one line and exit 2, never as a traceback."""
 
 import argparse
+import importlib
 import logging
 import sys
 
-from drake_cath import bench
-from drake_cath.actuation import cli as actuation_cli
-from drake_cath.anatomy import cli as anatomy_cli
 from drake_cath.core.errors import DrakeCathError
-from drake_cath.loop import cli as loop_cli
-from drake_cath.planning import cli as planning_cli
-from drake_cath.planning import friction_replay
-from drake_cath.statics import validation
-from drake_cath.study import cli as study_cli
 
-COMMAND_MODULES = (validation, anatomy_cli, planning_cli, friction_replay, actuation_cli,
-                   study_cli, loop_cli, bench)
+# Each subcommand and the module that registers it. Only the chosen command's module is
+# imported (the others cost seconds of start-up); `--help` and unknown commands import all.
+COMMAND_MODULES = {
+    "validate": "drake_cath.statics.validation",
+    "anatomy": "drake_cath.anatomy.cli",
+    "plan": "drake_cath.planning.cli",
+    "forces": "drake_cath.planning.friction_replay",
+    "execute": "drake_cath.actuation.cli",
+    "study": "drake_cath.study.cli",
+    "run": "drake_cath.loop.cli",
+    "bench": "drake_cath.bench",
+}
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="drake-cath", description=__doc__.split(".")[0])
     subparsers = parser.add_subparsers(dest="command", required=True)
-    for module in COMMAND_MODULES:
-        module.register(subparsers)
+    names = [command] if command in COMMAND_MODULES else list(COMMAND_MODULES)
+    for module in dict.fromkeys(COMMAND_MODULES[name] for name in names):
+        importlib.import_module(module).register(subparsers)
     return parser
 
 
@@ -36,7 +40,8 @@ def quiet_libraries(verbose: bool):
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(argv[0] if argv else None).parse_args(argv)
     quiet_libraries(getattr(args, "verbose", False))
     try:
         return int(args.func(args) or 0)
