@@ -5,8 +5,9 @@ import argparse
 import importlib
 import logging
 import sys
+import warnings
 
-from drake_cath.core.errors import DrakeCathError
+from drake_cath.core.errors import DrakeCathError, DrakeCathWarning
 
 # Each subcommand and the module that registers it. Only the chosen command's module is
 # imported (the others cost seconds of start-up); `--help` and unknown commands import all.
@@ -39,10 +40,24 @@ def quiet_libraries(verbose: bool):
     logging.getLogger("drake").setLevel(logging.INFO if verbose else logging.WARNING)
 
 
+def warnings_as_lines(command: str):
+    """The project's own warnings as one line each ("drake-cath plan: warning: ..."), not
+    Python's file:line form; other libraries' warnings print as Python prints them."""
+    python_form = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, DrakeCathWarning):
+            print(f"drake-cath {command}: warning: {message}", file=file or sys.stderr)
+        else:
+            python_form(message, category, filename, lineno, file, line)
+    warnings.showwarning = show
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser(argv[0] if argv else None).parse_args(argv)
     quiet_libraries(getattr(args, "verbose", False))
+    warnings_as_lines(args.command)
     try:
         return int(args.func(args) or 0)
     except DrakeCathError as e:

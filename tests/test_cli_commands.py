@@ -14,3 +14,23 @@ def test_each_command_is_registered_by_the_module_the_cli_imports_for_it():
         assert command in subparsers.choices, (command, module)
     everything = build_parser()._subparsers._group_actions[0].choices
     assert set(everything) == set(COMMAND_MODULES)
+
+
+
+def test_the_projects_warnings_print_as_one_line(monkeypatch, capsys):
+    """An AnatomyWarning (e.g. an inward-wound mesh flipped) prints as one line naming the
+    command, without Python's file:line form; other warnings keep Python's form."""
+    import warnings
+
+    from drake_cath.anatomy.mesh_io import AnatomyWarning
+    from drake_cath.cli import warnings_as_lines
+
+    monkeypatch.setattr(warnings, "showwarning", warnings.showwarning)
+    warnings_as_lines("plan")
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        warnings.warn(AnatomyWarning("triangles wind inward; flipped them to outward"))
+        warnings.warn(UserWarning("a library's own"))
+    err = capsys.readouterr().err.splitlines()
+    assert err[0] == "drake-cath plan: warning: triangles wind inward; flipped them to outward"
+    assert not any("a library's own" in line for line in err)  # left to Python (pytest here)

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from drake_cath.core.errors import AnatomyError, ConfigError
+from drake_cath.core.errors import AnatomyError, ConfigError, DrakeCathWarning
 
 MM_PER_UNIT = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 SUPPORTED = (".stl", ".obj", ".ply", ".vtp", ".vtk")
@@ -25,7 +25,7 @@ SUPPORTED = (".stl", ".obj", ".ply", ".vtp", ".vtk")
 PLAUSIBLE_EXTENT_MM = (20.0, 2500.0)
 
 
-class AnatomyWarning(UserWarning):
+class AnatomyWarning(DrakeCathWarning):
     """A repaired or suspicious anatomy input; the message names what was done or the fix."""
 
 

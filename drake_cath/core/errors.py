@@ -19,3 +19,8 @@ class PlanningError(DrakeCathError):
 
 class ActuationError(DrakeCathError):
     """A refusal or fault while driving the robot."""
+
+
+class DrakeCathWarning(UserWarning):
+    """Something the user should know that does not stop the command (e.g. a repaired mesh);
+    `drake-cath` prints it as one line."""
