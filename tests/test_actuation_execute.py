@@ -132,6 +132,24 @@ def test_unreached_plan_is_refused_unless_allowed(robot, plan_path, tmp_path, ca
     assert "--allow-unreached" in err and not (tmp_path / "run.jsonl").exists()
 
 
+def test_a_plan_snopt_did_not_reproduce_is_refused_unless_allowed(tmp_path, capsys):
+    plan = synthetic_guidewire_plan()
+    plan.result["reached"] = True
+    plan.extra["verification"] = {"solver": "snopt", "agreed": False, "verified": False}
+    path = plan.write(tmp_path / "plan.json")
+    log = tmp_path / "run.jsonl"
+    assert main(["execute", str(path), "--simulator", "--yes", "--robot", str(PAPER),
+                 "--log", str(log)]) == 2
+    err = capsys.readouterr().err
+    assert "verification failed (verification.verified is false)" in err
+    assert "--allow-unverified" in err and not log.exists()
+    plan.extra["verification"]["verified"] = True  # the check reads the plan, nothing else
+    plan.write(path)
+    with configured_simulator(load_checked_robot(PAPER)) as sim:
+        assert main(["execute", str(path), "--port", sim.port, "--yes", "--robot", str(PAPER),
+                     "--log", str(log), "--banner-timeout", "0.2"]) == 0
+
+
 def test_a_plan_for_another_robot_is_refused_naming_the_fix(four_axis, tmp_path, capsys):
     plan = two_tool_plan()
     plan.extra["robot"] = four_axis.record()

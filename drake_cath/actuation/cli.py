@@ -58,6 +58,9 @@ def add_run_arguments(p) -> list[str]:
         p.add_argument("--allow-unreached", action="store_true",
                        help="execute a plan whose result.reached is false (it ends beside the "
                             "goal)"),
+        p.add_argument("--allow-unverified", action="store_true",
+                       help="execute a plan whose SNOPT/IPOPT verification failed "
+                            "(verification.verified false: it relies on a multi-stable move)"),
         p.add_argument("--log", type=Path, help="JSONL run log (default: beside the plan)"),
         p.add_argument("--insertion-feed", type=float, metavar="MM_PER_MIN",
                        help="insertion speed (default and limit in the robot YAML)"),
@@ -142,6 +145,14 @@ def run(args, runner: Runner | None = None) -> int:
             raise PlanRefused(f"{args.plan} did not reach its goal ({_miss(plan)}); executing "
                               "it drives the tools to where the planner stopped, not to the "
                               "target. Replan, or pass --allow-unreached to run it anyway.")
+        verification = plan.extra.get("verification")
+        if (verification is not None and plan.result.get("reached", False)
+                and not verification.get("verified", verification.get("agreed", True))
+                and not args.allow_unverified):
+            raise PlanRefused(f"{args.plan}: its {verification.get('solver', 'reference')} "
+                              "verification failed (verification.verified is false): the plan "
+                              "relies on a move a real tool could snap either way. Replan with "
+                              "verification, or pass --allow-unverified to run it anyway.")
     if not (args.port or args.simulator):
         raise DrakeCathError("give --port PORT (e.g. /dev/ttyACM0; one BOARD=PORT per board "
                              "for a robot of several boards) or --simulator.")
