@@ -195,37 +195,35 @@ class SearchSpace:
     inserted: Optional[list[int]] = None
     rotated: Optional[list[int]] = None
 
+    def __post_init__(self):
+        self.inserted = list(self.actuated) if self.inserted is None else self.inserted
+        self.rotated = list(self.actuated) if self.rotated is None else self.rotated
+
     @classmethod
     def from_scenario(cls, scenario, tools, tolerance_m: float) -> "SearchSpace":
         m0 = scenario.initial_segments()
         step_m, step_theta = derived_steps(scenario, tools, tolerance_m)
-        space = cls(m0, scenario.initial_rotations_rad(), list(m0), scenario.max_segments(tools),
-                    scenario.actuated_indices(tools), step_m, step_theta)
-        if scenario.robot_spec() is not None:
-            space.inserted = scenario.driven_indices(tools, INSERTION)
-            space.rotated = scenario.driven_indices(tools, ROTATION)
-        return space
+        return cls(m0, scenario.initial_rotations_rad(), list(m0), scenario.max_segments(tools),
+                   scenario.actuated_indices(tools), step_m, step_theta,
+                   inserted=scenario.driven_indices(tools, INSERTION),
+                   rotated=scenario.driven_indices(tools, ROTATION))
 
     def inserts(self, j: int) -> bool:
-        return j in (self.actuated if self.inserted is None else self.inserted)
+        return j in self.inserted
 
     def rotates(self, j: int) -> bool:
-        return j in (self.actuated if self.rotated is None else self.rotated)
+        return j in self.rotated
 
     def clamp(self, segments, rotations, rotation_limit_rad: Optional[float] = None):
         """Within the travel and the rotation range; a degree of freedom that does not move
         (see `inserted`, `rotated`) kept at V(0)."""
-        segments = [int(min(max(m, lo), hi)) for m, lo, hi in
-                    zip(segments, self.segments_min, self.segments_max)]
+        segments = [int(min(max(m, lo), hi)) if j in self.inserted else self.initial_segments[j]
+                    for j, (m, lo, hi) in
+                    enumerate(zip(segments, self.segments_min, self.segments_max))]
         lo, hi = self.rotation_bounds_rad if rotation_limit_rad is None else \
             (-rotation_limit_rad, rotation_limit_rad)
-        rotations = [round(float(min(max(t, lo), hi)), 12) for t in rotations]
-        if self.inserted is not None:
-            segments = [m if j in self.inserted else self.initial_segments[j]
-                        for j, m in enumerate(segments)]
-        if self.rotated is not None:
-            rotations = [t if j in self.rotated else self.initial_rotations_rad[j]
-                         for j, t in enumerate(rotations)]
+        rotations = [round(float(min(max(t, lo), hi)), 12) if j in self.rotated
+                     else self.initial_rotations_rad[j] for j, t in enumerate(rotations)]
         return tuple(segments), tuple(rotations)
 
 
