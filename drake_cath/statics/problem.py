@@ -36,6 +36,8 @@ class StaticsResult:
     # forces.insertion_push per tool, kept with the statics that computed it: the search's
     # force check, the shortcut's and the plan's forces ask for the same equilibrium's push.
     pushes: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)
+    # With the friction solve (statics/friction.py): the wall friction force on each node (N).
+    friction_force_W: Optional[np.ndarray] = None
 
     @property
     def p_tip_W(self) -> Optional[np.ndarray]:
@@ -60,6 +62,8 @@ class ChainProblem:
     elastic_offset: float  # energy at gamma_rest of the quadratic part
     node_force_W: np.ndarray  # (M+1, 3) constant force on each node (gravity + tip load)
     node_radius: np.ndarray  # (M+1,) wall clearance each node needs
+    # The lagged friction dissipation added to U (friction.FrictionTerm), or None.
+    friction: Optional[object] = None
 
     @property
     def num_segments(self) -> int:

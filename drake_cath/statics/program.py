@@ -46,6 +46,15 @@ def build_program(statics, problem: ChainProblem) -> ChainProgram:
             grad = -np.einsum("ki,kij->j", problem.node_force_W, chain.flat_jacobian())
             return _wrap(x, value, jac, np.array([energy * scale]), grad[None, :] * scale)[0]
         prog.AddCost(potential, gamma)
+    if problem.friction is not None:
+        term = problem.friction
+
+        def dissipation(x):
+            chain, value, jac = cache.get(x)
+            D, d_dp, _ = term.evaluate(chain.p_W)
+            grad = np.einsum("ki,kij->j", d_dp, chain.flat_jacobian()[term.nodes])
+            return _wrap(x, value, jac, np.array([D * scale]), grad[None, :] * scale)[0]
+        prog.AddCost(dissipation, gamma)
     lumen = None
     if statics.has_walls:
         inv_l = 1.0 / statics.l
@@ -118,9 +127,15 @@ class _ProgramBackend:
         program = build_program(statics, problem)
         guess = statics.initial_guess(problem, warm_start).ravel()
         result = self.solver().Solve(program.prog, guess, self.options())
-        return statics.make_result(problem, result.GetSolution(program.gamma),
-                                   result.is_success(), status_text(result),
-                                   time.perf_counter() - start_time)
+        out = statics.make_result(problem, result.GetSolution(program.gamma),
+                                  result.is_success(), status_text(result),
+                                  time.perf_counter() - start_time)
+        if problem.friction is not None and out.success and program.lumen is not None:
+            # The wall forces the friction's lagging reads (N; the duals of the scaled rows).
+            duals = np.maximum(result.GetDualSolution(program.lumen), 0.0)
+            out.multipliers = duals * np.max(problem.Q) / statics.l
+            out.active_set = 1 + np.flatnonzero(out.multipliers > 0)
+        return out
 
     def checked_chain(self, statics, x: np.ndarray):
         return exact_chain(statics, x)

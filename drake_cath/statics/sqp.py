@@ -149,6 +149,15 @@ class _Point:
             self.normal = np.zeros((s.M, 3))
             self.c = np.full(s.M, np.inf)
         self.violation = float(np.sum(np.maximum(0.0, -self.c)))
+        if s.friction is not None:
+            # The lagged friction dissipation (friction.py): its value, its node "forces"
+            # ∂D/∂p_k for the gradient and the Hessian's chain curvature, its PSD blocks.
+            dissipation, d_dp, self.friction_hessian = s.friction.evaluate(self.p_W)
+            self.friction_w = np.zeros_like(self.p)
+            self.friction_w[s.friction.nodes] = s.scale * d_dp
+            self.f += s.scale * dissipation
+            self.grad = self.grad + fk.force_gradient(self.p, self.B, self.G,
+                                                      self.friction_w).ravel()
         self.finite = bool(math.isfinite(self.f) and np.isfinite(self.grad).all())
 
     def merit(self, nu: float) -> float:
@@ -178,6 +187,7 @@ class SqpSolver:
         self.radius = problem.node_radius[1:]
         self.all_rows = np.arange(self.M)
         self.force_w = -self.scale * self.F
+        self.friction = problem.friction
         self.scaled_Q = self.scale * self.Q
         self._rho = 0.0  # the last ρ of the A_aᵀA_a modification that made H definite
         self._shifted = False  # the last factorisation needed the diagonal shift
@@ -191,10 +201,19 @@ class SqpSolver:
         active = np.flatnonzero(lam > 0)
         d2 = (self.lumen.signed_distance_hessian(pt.p_W[active + 1]) if len(active) else
               np.zeros((0, 3, 3)))
-        return fk.lagrangian_hessian(
+        force_w = self.force_w if self.friction is None else self.force_w + pt.friction_w
+        H = fk.lagrangian_hessian(
             pt.x.reshape(-1, 3), self.l, pt.p, pt.R, pt.D, pt.Jl, pt.B, pt.G, pt.coef,
-            self.force_w, self.scaled_Q, active + 1, lam[active] / self.l,
+            force_w, self.scaled_Q, active + 1, lam[active] / self.l,
             np.ascontiguousarray(pt.normal[active]), d2, rho / self.l ** 2)
+        if self.friction is not None:
+            J = fk.node_jacobians(pt.p, pt.B, pt.G, self.friction.nodes)
+            n = len(self.friction.nodes)
+            blocks = np.zeros((3 * n, 3 * n))
+            for i in range(n):
+                blocks[3 * i:3 * i + 3, 3 * i:3 * i + 3] = self.scale * pt.friction_hessian[i]
+            H += J.T @ blocks @ J  # both triangles: the upper one is what is read
+        return H
 
     def _factor(self, H, pt: _Point, lam: np.ndarray, rho: float):
         """Cholesky of H (which holds ρ A_aᵀA_a, ρ = self._rho, from _hessian), made

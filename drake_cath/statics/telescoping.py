@@ -29,6 +29,7 @@ from drake_cath.core.substeps import quasi_static_substeps
 from drake_cath.core.tools import ToolSpec, segment_properties
 from drake_cath.statics.problem import (CONTACT_TOLERANCE_M, FEASIBILITY_TOLERANCE_M,
                                         ChainProblem, StaticsResult)
+from drake_cath.statics.friction import FrictionModel, friction_substep
 from drake_cath.statics.program import Ipopt, Snopt
 from drake_cath.statics.sqp import FastSqp
 
@@ -51,7 +52,8 @@ class TelescopingStatics:
 
     def __init__(self, tools: Sequence[ToolSpec], segment_length_m: float, p_WB, R_WB,
                  lumen: Optional[Lumen] = None, gravity_W=(0.0, 0.0, -9.81),
-                 solver: Union[Backend, str] = "snopt"):
+                 solver: Union[Backend, str] = "snopt",
+                 friction: Optional[FrictionModel] = None):
         self.backend = backend_named(solver) if isinstance(solver, str) else solver
         self.tools = list(tools)
         self.l = float(segment_length_m)
@@ -60,6 +62,8 @@ class TelescopingStatics:
         self.lumen = lumen if lumen is not None else FreeSpace()
         self.has_walls = not isinstance(self.lumen, FreeSpace)
         self.gravity_W = np.asarray(gravity_W, float)
+        # Wall friction in the shapes (statics/friction.py); None or all μ = 0: frictionless.
+        self.friction = friction
         self._properties: dict = {}  # (id(tool), M, l) -> (tool, K, γ̄): _segment_properties
         self.backend.prepare(self)
 
@@ -155,16 +159,22 @@ class TelescopingStatics:
         of equilibria (a snap-through the real wire would not take), and which branch it
         finds then depends on rounding; the sub-steps follow the branch the wire is on. Every
         plan step, replay and study uses this, so a plan replays as it was planned.
-        `backend`: another of this statics' backend (default: its own)."""
+        `backend`: another of this statics' backend (default: its own). With an active
+        `friction` model each sub-step is a lagged friction solve (statics/friction.py);
+        V(0), solved cold, stays frictionless."""
         if previous is None or not previous.success:
             return self.solve(segments, rotations_rad, backend=backend)
         substeps = quasi_static_substeps(previous.segments, previous.rotations_rad, segments,
                                          rotations_rad)
         n = len(substeps)
         result, elapsed = previous, 0.0
+        rough = self.friction is not None and self.friction.active
         for k, (m_k, t_k) in enumerate(substeps, start=1):
-            result = self.solve([int(m) for m in m_k], [float(t) for t in t_k],
-                                warm_start=result, backend=backend)
+            if rough:
+                result = friction_substep(self, self.friction, result, m_k, t_k, backend)
+            else:
+                result = self.solve([int(m) for m in m_k], [float(t) for t in t_k],
+                                    warm_start=result, backend=backend)
             elapsed += result.solve_time_s
             if not result.success:
                 if k < n:
