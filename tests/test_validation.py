@@ -72,6 +72,19 @@ def test_capstan_force_ratio_within_two_percent(report):
             row["phi_deg"])), rel=0.02), row
 
 
+def test_capstan_from_the_friction_solve_within_two_percent(report):
+    """The same wire moved with friction in the shapes: pulled in T e^{μφ}, paid out
+    T e^{-μφ}, from the solved wire's force balance (statics/friction.py)."""
+    rows = report["capstan"]["friction_solve"]
+    assert {(r["mu"], r["phi_deg"], r["direction"]) for r in rows} == \
+        {(mu, phi, d) for mu in (0.05, 0.1, 0.2) for phi in (60, 120, 180)
+         for d in ("pull", "pay_out")}
+    for row in rows:
+        sign = 1.0 if row["direction"] == "pull" else -1.0
+        assert row["force_ratio"] == pytest.approx(math.exp(sign * row["mu"] * math.radians(
+            row["phi_deg"])), rel=0.02), row
+
+
 def test_elastica_matches_the_shared_reference():
     if not SHARED_REFERENCE.is_file():
         pytest.skip(f"{SHARED_REFERENCE} is absent")

@@ -34,6 +34,7 @@ from drake_cath.core.tools import (
 )
 from drake_cath.core.units import MM
 from drake_cath.planning.goals import BranchAvoidSpec, BranchGoalSpec
+from drake_cath.planning.friction_settings import FrictionSettings, friction_model
 from drake_cath.statics.program import Ipopt, Snopt
 from drake_cath.statics.sqp import FastSqp
 from drake_cath.statics.telescoping import BACKENDS, TelescopingStatics, backend_named
@@ -100,6 +101,8 @@ class Scenario:
     robot: Optional[str] = None
     # The statics backend (statics.telescoping.Backend, spelt out for yaml_load_typed).
     statics: Union[Snopt, Ipopt, FastSqp] = dataclasses.field(default_factory=Snopt)
+    # Wall friction in the shapes (planning/friction_settings.py); null: frictionless.
+    friction: Optional[FrictionSettings] = None
     description: str = ""
 
     # Set by load_scenario.
@@ -302,6 +305,7 @@ def validate_scenario(s: Scenario) -> Scenario:
     if not s.tools:  # the shelf's pairs are checked as each is planned
         return s
     tools = s.tool_specs()
+    friction_model(s.friction, tools, s.segment_length_m, where)  # its errors, at load
     names = [t.name for t in tools]
     unknown = [a for a in p.actuated_tools if a not in names]
     if unknown:
@@ -345,5 +349,7 @@ def derived_steps(scenario: Scenario, tools: list[ToolSpec], tolerance_m: float)
 def build_statics(scenario: Scenario, anatomy, tools: Optional[list[ToolSpec]] = None):
     """The telescoping statics of the scenario's tools from the anatomy's start pose."""
     tools = tools if tools is not None else scenario.tool_specs()
+    friction = friction_model(scenario.friction, tools, scenario.segment_length_m,
+                              scenario.path or scenario.name)
     return TelescopingStatics(tools, scenario.segment_length_m, anatomy.p_WB, anatomy.R_WB,
-                              anatomy.lumen, solver=scenario.statics)
+                              anatomy.lumen, solver=scenario.statics, friction=friction)

@@ -5,6 +5,11 @@ base must pull T e^{μφ} (the capstan equation, Euler-Eytelwein); frictionless 
 The statics gives the frictionless equilibrium and the post's normal forces (its wall
 multipliers); forces.friction_along walks them from the tip to the base. The ratio of the
 friction-bounded pull to the frictionless one is compared with e^{μφ}.
+
+The same with friction in the shapes (friction_solve_cases): from each wrapped equilibrium the
+base retracts one segment (the wire slides over the post toward the base) or inserts one
+(it slides out) as a lagged friction solve (statics/friction.py), and the base force comes
+from the force balance of the solved wire: T e^{μφ} pulling in, T e^{-μφ} paying out.
 """
 
 import math
@@ -14,6 +19,8 @@ import numpy as np
 from drake_cath.core.errors import DrakeCathError
 from drake_cath.core.units import MM
 from drake_cath.statics.forces import equilibrium_forces
+from drake_cath.statics.friction import (SLIP_PER_SEGMENT, FrictionModel, base_push_N,
+                                         friction_substep, require_shape)
 from drake_cath.statics.telescoping import TelescopingStatics
 
 CAPSTAN_MUS = (0.05, 0.1, 0.2)
@@ -58,14 +65,14 @@ def capstan_statics(tool, solver: str = "fast"):
                               PostExterior(POST_RADIUS_M), gravity_W=(0, 0, 0), solver=solver)
 
 
-def capstan_cases(tool, solver: str = "fast") -> list[dict]:
-    """The tip load turned from along the wire (ψ = 0) to ψ = φ about the post in steps,
-    each warm-started from the last: at each φ the wire wraps the post over φ."""
-    statics = capstan_statics(tool, solver)
+def _wrapped(statics, tool):
+    """(φ in degrees, M, the tip load, the equilibrium) at each of CAPSTAN_ANGLES_DEG: the tip
+    load turned from along the wire (ψ = 0) to ψ = φ about the post in steps, each
+    warm-started from the last, so the wire wraps the post over φ."""
     contact_radius = POST_RADIUS_M + tool.radius_m
     tail = 15 * MM
     M = int(math.ceil((contact_radius * math.pi + tail) / SEGMENT_M))
-    rows, result = [], None
+    result = None
     for psi_deg in range(0, max(CAPSTAN_ANGLES_DEG) + 1, SWEEP_STEP_DEG):
         psi = math.radians(psi_deg)
         load = TIP_LOAD_N * np.array([-math.sin(psi), math.cos(psi), 0.0])
@@ -73,8 +80,16 @@ def capstan_cases(tool, solver: str = "fast") -> list[dict]:
         if not result.success:
             raise DrakeCathError(f"capstan case: no equilibrium at a {psi_deg}° wrap "
                                  f"({result.status})")
-        if psi_deg not in CAPSTAN_ANGLES_DEG:
-            continue
+        if psi_deg in CAPSTAN_ANGLES_DEG:
+            yield psi_deg, M, load, result
+
+
+def capstan_cases(tool, solver: str = "fast") -> list[dict]:
+    """The capstan-type bound of forces.py at each wrap (module doc)."""
+    statics = capstan_statics(tool, solver)
+    rows = []
+    for psi_deg, _, _, result in _wrapped(statics, tool):
+        psi = math.radians(psi_deg)
         # Retracting against the tip load: frictionless the base pulls T.
         free = equilibrium_forces(statics, result, [0.0], pushes=[(-TIP_LOAD_N, "load")])
         wrap = _wrap_angle(result)
@@ -96,3 +111,32 @@ def _wrap_angle(result) -> float:
     p = result.p_W[result.contact_nodes]
     angles = np.unwrap(np.arctan2(p[:, 1], p[:, 0]))
     return float(angles.max() - angles.min()) if len(p) else 0.0
+
+
+def friction_solve_cases(tool, solver: str = "fast",
+                         mus=CAPSTAN_MUS) -> list[dict]:
+    """The base's pull (retracting one segment) and pay-out force (inserting one) with the
+    friction solve over the frictionless pull, against e^{±μφ} (module doc)."""
+    statics = capstan_statics(tool, solver)
+    rows = []
+    for psi_deg, M, load, result in _wrapped(statics, tool):
+        psi = math.radians(psi_deg)
+        free = statics.solve([M - 1], [0.0], warm_start=result, tip_force_W=load)
+        free_pull = -base_push_N(statics, free, load)
+        for mu in mus:
+            model = FrictionModel((mu,), slip_m=SLIP_PER_SEGMENT * SEGMENT_M)
+            for direction, step, sign in (("pull", -1, 1.0), ("pay_out", +1, -1.0)):
+                moved = require_shape(friction_substep(statics, model, result, [M + step],
+                                                       [0.0], tip_force_W=load),
+                                      f"capstan friction solve, {direction} at {psi_deg}°")
+                ratio = -base_push_N(statics, moved, load) / free_pull
+                exact = math.exp(sign * mu * psi)
+                rows.append({"name": f"capstan_solve_{direction}_mu{mu:g}_phi{psi_deg}",
+                             "mu": mu, "phi_deg": psi_deg, "direction": direction,
+                             "force_ratio": ratio, "exact": exact,
+                             "relative_error": abs(ratio - exact) / exact,
+                             "within_tolerance": bool(abs(ratio - exact)
+                                                      <= CAPSTAN_TOLERANCE * exact),
+                             "reference": f"capstan equation e^({'+' if sign > 0 else '-'}mu "
+                                          "phi)"})
+    return rows

@@ -34,6 +34,12 @@ from drake_cath.statics.forces import wall_normal_forces
 from drake_cath.statics.problem import StaticsResult
 
 
+# IPC's slip ε_v h below which a contact sticks, as a fraction of the segment length l (the
+# default): a quasi-static sub-step slides a contact by up to one segment, so its friction is
+# sliding friction to within ε.
+SLIP_PER_SEGMENT = 0.01
+
+
 class FrictionSolveError(DrakeCathError):
     """A friction solve that did not converge: no shape is returned."""
 
@@ -212,7 +218,11 @@ def base_force_W(statics, result: StaticsResult, tip_force_W=None) -> np.ndarray
 
 
 def base_push_N(statics, result: StaticsResult, tip_force_W=None) -> float:
-    """The axial force the introducer pushes the tools in with (negative: it pulls)."""
+    """The introducer's axial reaction on the tools (negative: it pulls). For a rope (the
+    capstan) it is the push; a rod bent at the introducer differs from the work-conjugate push
+    ∂E*/∂L (forces.insertion_push) by the sleeve's configurational force EI κ₀²/2 (Bigoni et
+    al. 2015, "Eshelby-like forces acting on elastic structures"; 0.44 N on the torus case,
+    within 1 % of the difference)."""
     return float(base_force_W(statics, result, tip_force_W) @ statics.R_WB[:, 2])
 
 

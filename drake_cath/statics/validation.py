@@ -7,7 +7,8 @@
 - Two aligned planar pre-curved tools overlapping: an arc of κ = Σ EI_j κ_j / Σ EI_j, and
   telescoped (inner tool extended): two tangent arcs.
 - The capstan (drake_cath.statics.capstan): a wire wrapped over a post and pulled, its
-  friction-bounded pull over the frictionless one against e^{μφ} (solved by the fast SQP).
+  friction-bounded pull over the frictionless one against e^{μφ} (solved by the fast SQP),
+  and the base's pull and pay-out with friction in the shapes against e^{±μφ}.
 """
 
 import argparse
@@ -21,7 +22,8 @@ from drake_cath.core.errors import DrakeCathError
 from drake_cath.core.lumen import TorusLumen
 from drake_cath.core.tools import Material, TipSection, ToolSpec, load_tool
 from drake_cath.core.units import MM
-from drake_cath.statics.capstan import CAPSTAN_TOLERANCE, WIRE_EI_NM2, capstan_cases
+from drake_cath.statics.capstan import (CAPSTAN_TOLERANCE, WIRE_EI_NM2, capstan_cases,
+                                        friction_solve_cases)
 from drake_cath.statics.elastica import cantilever_references
 from drake_cath.statics.telescoping import TelescopingStatics
 
@@ -161,9 +163,11 @@ def run_validation(reference_path=None, solver: str = "snopt") -> dict:
             slope = np.polyfit(np.log(SEGMENT_COUNTS), np.log(errors), 1)[0]
             orders.append(-slope)
     cases.extend(exact_cases(solver))
-    capstan = capstan_cases(synthetic_tool(WIRE_EI_NM2, length=0.06, name="capstan_wire"))
+    wire = synthetic_tool(WIRE_EI_NM2, length=0.06, name="capstan_wire")
     return {"cases": cases, "convergence_order": float(min(orders)),
-            "capstan": {"tolerance": CAPSTAN_TOLERANCE, "solver": "fast", "cases": capstan}}
+            "capstan": {"tolerance": CAPSTAN_TOLERANCE, "solver": "fast",
+                        "cases": capstan_cases(wire),
+                        "friction_solve": friction_solve_cases(wire)}}
 
 
 def register(subparsers):
@@ -186,9 +190,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"{row['name']:28s} {row['N']:4d} {row['tip_error_over_L']:14.3e}  "
               f"{row['reference']}")
     print(f"observed convergence order (worst case): {report['convergence_order']:.3f}")
-    print(f"{'capstan case':28s} {'ratio':>8s} {'e^(mu phi)':>10s} {'rel. error':>10s}")
-    for row in report["capstan"]["cases"]:
-        print(f"{row['name']:28s} {row['force_ratio']:8.5f} {row['exact']:10.5f} "
+    print(f"{'capstan case':34s} {'ratio':>8s} {'e^(mu phi)':>10s} {'rel. error':>10s}")
+    for row in report["capstan"]["cases"] + report["capstan"]["friction_solve"]:
+        print(f"{row['name']:34s} {row['force_ratio']:8.5f} {row['exact']:10.5f} "
               f"{row['relative_error']:10.2e}")
     return 0
 
