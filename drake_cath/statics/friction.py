@@ -16,10 +16,13 @@ of |y| (its eq. 16, with ε_v h the slip ε below which the contact sticks):
 
 Its Hessian in the tangential slip u is positive semi-definite everywhere, so the term adds a
 PSD block J_kᵀ T̄ ∇²_u T̄ᵀ J_k and the chain-curvature term of its force to the SQP's Hessian.
-The first iterate's λ̄, T̄ come from the frictionless solve of the sub-step; each solve starts
-from x⁻ (the same initial guess as the frictionless move, so the same branch of equilibria);
-the lagging repeats until the shape moves less than `settle_m` between iterates, else the
-sub-step fails (never returned as a shape). Friction between the tools (they share one
+The first iterate's λ̄, T̄ come from the frictionless solve of the sub-step (warm-started
+from x⁻ as the frictionless move is, so on the same branch of equilibria), and each friction
+solve starts from the iterate before it. (Restarted from x⁻ instead, a solve on the default
+plan's step 16 at μ = 0.1 alternated between two equilibria 1.28 mm apart; from the last
+iterate the lagging contracts ~7× an iteration there.) The lagging repeats until the shape
+moves less than `settle_m` and the normal forces less than `settle_force_rtol` between
+iterates, else the sub-step fails (never returned as a shape). Friction between the tools (they share one
 centreline here) and torsional friction are not in the shapes; forces.py bounds them.
 """
 
@@ -175,7 +178,7 @@ def friction_substep(statics, model: FrictionModel, previous: StaticsResult,
             return current  # no contact: no friction
         problem = statics.problem(segments, rotations_rad, tip_force_W)
         problem.friction = term
-        new = backend.solve(statics, problem, previous, time.perf_counter())
+        new = backend.solve(statics, problem, current, time.perf_counter())
         if not new.success:
             return _failed(new, f"friction solve, lagging iteration {iteration}: {new.status}",
                            start)
