@@ -34,9 +34,13 @@ from drake_cath.core.errors import ConfigError
 from drake_cath.core.kinematics import unit
 from drake_cath.core.units import MM
 
-AXES = ("a_mm", "b_mm", "alpha_deg")
+AXES = ("a_mm", "b_mm", "alpha_deg")  # the anatomy's motion
+# ... and the wall friction μ of both tools, replayed with friction in the shapes
+# (drake_cath.statics.friction): the fourth axis.
+FRICTION_AXIS = "mu"
+STUDY_AXES = AXES + (FRICTION_AXIS,)
 AXIS_LABELS = {"a_mm": "lateral shift a (mm)", "b_mm": "axial shift b (mm)",
-               "alpha_deg": "rotation α (deg)"}
+               "alpha_deg": "rotation α (deg)", "mu": "wall friction μ"}
 # The paper's tolerance ranges (section IV-B), for the summary table.
 PAPER_RANGES = {"a_mm": (-5.0, 10.0), "b_mm": (-7.5, 10.0), "alpha_deg": (-5.0, 10.0)}
 
@@ -67,6 +71,8 @@ class OneAxisGrid:
     a_mm: AxisRange = dataclasses.field(default_factory=AxisRange)
     b_mm: AxisRange = dataclasses.field(default_factory=AxisRange)
     alpha_deg: AxisRange = dataclasses.field(default_factory=AxisRange)
+    # Swept when `axes` lists it: the published range of wet hydrophilic coatings.
+    mu: AxisRange = dataclasses.field(default_factory=lambda: AxisRange(0.0, 0.1, 0.02))
 
 
 def _coarse():
@@ -81,6 +87,7 @@ class JointGrid:
     a_mm: AxisRange = dataclasses.field(default_factory=_coarse)
     b_mm: AxisRange = dataclasses.field(default_factory=_coarse)
     alpha_deg: AxisRange = dataclasses.field(default_factory=_coarse)
+    mu: AxisRange = dataclasses.field(default_factory=lambda: AxisRange(0.0, 0.1, 0.05))
 
 
 @dataclasses.dataclass
@@ -130,13 +137,16 @@ class GridPoint:
     a_mm: float
     b_mm: float
     alpha_deg: float
-    group: str  # "a_mm" / "b_mm" / "alpha_deg" (one axis), "a_mm+b_mm" (joint), "nominal"
+    group: str  # "a_mm" / "b_mm" / "alpha_deg" / "mu" (one axis), "a_mm+b_mm" (joint), ...
+    mu: float = 0.0  # wall friction of both tools (0: the frictionless statics)
 
     def key(self):
-        return (round(self.a_mm, 6), round(self.b_mm, 6), round(self.alpha_deg, 6))
+        return (round(self.a_mm, 6), round(self.b_mm, 6), round(self.alpha_deg, 6),
+                round(self.mu, 6))
 
     def as_dict(self) -> dict:
-        return {"a_mm": self.a_mm, "b_mm": self.b_mm, "alpha_deg": self.alpha_deg}
+        return {"a_mm": self.a_mm, "b_mm": self.b_mm, "alpha_deg": self.alpha_deg,
+                "mu": self.mu}
 
 
 # Tool-parameter truth axes of a closed-loop study (loop.truth.TruthSpec), with the value the
@@ -172,7 +182,7 @@ def parse_truth_tools(texts) -> list[ToolPoint]:
                 key == "hub_loss" and not all(0 <= v < 1 for v in numbers):
             raise ConfigError(f"--truth-tools: {text}: ei_scale must be positive and hub_loss "
                               f"a fraction in [0, 1).")
-        points += [ToolPoint(0.0, 0.0, 0.0, key, v) for v in numbers]
+        points += [ToolPoint(0.0, 0.0, 0.0, key, value=v) for v in numbers]
     return points
 
 
@@ -184,18 +194,20 @@ def load_grid_spec(path) -> GridSpec:
 
 def check_grid_spec(spec: GridSpec, where: str = "grid") -> GridSpec:
     for axis in spec.one_axis.axes:
-        if axis not in AXES:
-            raise ConfigError(f"{where}: one_axis.axes has '{axis}'; use {', '.join(AXES)}.")
+        if axis not in STUDY_AXES:
+            raise ConfigError(f"{where}: one_axis.axes has '{axis}'; use "
+                              f"{', '.join(STUDY_AXES)}.")
     for pair in spec.joint.pairs:
-        if len(pair) != 2 or pair[0] == pair[1] or any(a not in AXES for a in pair):
+        if len(pair) != 2 or pair[0] == pair[1] or any(a not in STUDY_AXES for a in pair):
             raise ConfigError(f"{where}: joint.pairs entry {pair} must name two different "
-                              f"axes among {', '.join(AXES)}.")
+                              f"axes among {', '.join(STUDY_AXES)}.")
     for grid in (spec.one_axis, spec.joint):
-        for axis in AXES:
+        for axis in STUDY_AXES:
             try:
                 getattr(grid, axis).values()
             except ConfigError as e:
                 raise ConfigError(f"{where}: {axis}: {e}") from None
+        check_mu_range(getattr(grid, FRICTION_AXIS), where)
     f = spec.frame
     for name in ("lateral", "axial"):
         v = getattr(f, name)
@@ -225,15 +237,23 @@ def parse_axis_range(text: str) -> tuple[str, AxisRange]:
     except ValueError:
         raise ConfigError(f"--axis-range '{text}': write AXIS=LO:HI:STEP, e.g. "
                           f"a_mm=-15:15:2.5 (axes: {', '.join(AXES)}).") from None
-    if axis not in AXES:
+    if axis not in STUDY_AXES:
         raise ConfigError(f"--axis-range '{text}': unknown axis '{axis}'; use one of "
-                          f"{', '.join(AXES)}.")
+                          f"{', '.join(STUDY_AXES)}.")
     r = AxisRange(lo, hi, step)
     try:
         r.values()
+        if axis == FRICTION_AXIS:
+            check_mu_range(r, "")
     except ConfigError as e:
         raise ConfigError(f"--axis-range '{text}': {e}") from None
     return axis, r
+
+
+def check_mu_range(r: AxisRange, where: str) -> None:
+    if r.lo < 0 or r.hi > 1:
+        raise ConfigError(f"{where + ': ' if where else ''}mu runs {r.lo:g}..{r.hi:g}, outside "
+                          "[0, 1]; wet hydrophilic coatings measure 0.01-0.1.")
 
 
 def grid_points(spec: GridSpec) -> list[GridPoint]:
@@ -248,11 +268,11 @@ def grid_points(spec: GridSpec) -> list[GridPoint]:
     add(GridPoint(0.0, 0.0, 0.0, "nominal"))
     for axis in spec.one_axis.axes:
         for v in getattr(spec.one_axis, axis).values():
-            add(GridPoint(**{**dict.fromkeys(AXES, 0.0), axis: v}, group=axis))
+            add(GridPoint(**{**dict.fromkeys(STUDY_AXES, 0.0), axis: v}, group=axis))
     for first, second in spec.joint.pairs:
         for u, v in itertools.product(getattr(spec.joint, first).values(),
                                       getattr(spec.joint, second).values()):
-            values = {**dict.fromkeys(AXES, 0.0), first: u, second: v}
+            values = {**dict.fromkeys(STUDY_AXES, 0.0), first: u, second: v}
             add(GridPoint(**values, group=f"{first}+{second}"))
     return points
 

@@ -2,7 +2,8 @@
 
 The plan's control sequence (M_j, θ_j per step), computed on the nominal anatomy, is replayed
 unchanged after the vessels moved by X_AAp(a, b, α); the tools' base stays at the nominal
-introducer. Each step is a quasi-static solve warm-started from the previous step's shape
+introducer. A point with wall friction μ > 0 (the fourth axis) replays with friction in the
+shapes (drake_cath.statics.friction), μ on both tools. Each step is a quasi-static solve warm-started from the previous step's shape
 (V(0) cold), the same rule the planner's DIR_KIN used, so the unperturbed replay reproduces
 the plan's own tips.
 
@@ -12,7 +13,8 @@ Outcome of one grid point:
 - "start outside lumen": the fixed introducer is not inside the moved vessel with the
   outermost tool's clearance (nothing is solved: the tools would start in the wall);
 - "entered <region> at step k/N": the first step at which a node lay in an avoid sphere;
-- "solver failed at step k/N: <status>": no equilibrium inside the moved lumen;
+- "solver failed at step k/N: <status>": no equilibrium inside the moved lumen (or, at μ > 0,
+  a friction solve that did not settle);
 - "stalled": all steps ran but the tip ended outside the tolerance; the row gives where it
   ended, the step after which it stopped approaching the target and the nearest landmark.
 """
@@ -29,7 +31,8 @@ from drake_cath.core.errors import DrakeCathError
 from drake_cath.core.plan_file import Plan, read_plan
 from drake_cath.core.units import MM
 from drake_cath.planning import plan_builder
-from drake_cath.planning.scenario import load_scenario, with_overrides
+from drake_cath.planning.friction_settings import FrictionSettings
+from drake_cath.planning.scenario import build_statics, load_scenario, with_overrides
 from drake_cath.planning.setup import Setup, ThroughSetup, make_setup
 from drake_cath.study.grid import CoronalFrame, GridPoint, PerturbationFrame
 
@@ -96,6 +99,10 @@ def replay_point(world: ReplayWorld, point: GridPoint) -> dict:
     start_time = time.perf_counter()
     moved = world.setup.moved(world.frame.X_AAp(point.a_mm, point.b_mm, point.alpha_deg))
     anatomy, statics, task = moved.anatomy, moved.statics, moved.task
+    if point.mu > 0:  # the fourth axis: both tools' wall friction, in the shapes
+        statics = build_statics(
+            dataclasses.replace(world.scenario, friction=FrictionSettings(mu=point.mu)),
+            anatomy, world.tools)
     row = {**point.as_dict(), "group": point.group, "success": False, "failure": "",
            "tip_error_mm": None, "steps_run": 0, "steps": len(world.segments),
            "tip_mm": None, "tips_mm": [], "max_penetration_mm": None, "solver": "",

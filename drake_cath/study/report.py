@@ -17,17 +17,24 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from rich.table import Table  # noqa: E402
 
-from drake_cath.study.grid import AXES, AXIS_LABELS, PAPER_RANGES, TOOL_AXES  # noqa: E402
+from drake_cath.study.grid import (  # noqa: E402
+    AXES,
+    AXIS_LABELS,
+    FRICTION_AXIS,
+    PAPER_RANGES,
+    STUDY_AXES,
+    TOOL_AXES,
+)
 
-CSV_COLUMNS = ("a_mm", "b_mm", "alpha_deg", "group", "success", "failure", "tip_error_mm",
+CSV_COLUMNS = ("a_mm", "b_mm", "alpha_deg", "mu", "group", "success", "failure", "tip_error_mm",
                "steps_run", "steps", "max_penetration_mm", "seconds")
-UNITS = {"a_mm": "mm", "b_mm": "mm", "alpha_deg": "°"}
+UNITS = {"a_mm": "mm", "b_mm": "mm", "alpha_deg": "°", "mu": ""}
 
 
 def axis_rows(rows, axis: str) -> list[dict]:
-    """The one-axis sweep of `axis` (the other two at 0), sorted by its value."""
-    others = [a for a in AXES if a != axis]
-    chosen = [r for r in rows if all(abs(r[o]) < 1e-9 for o in others)
+    """The one-axis sweep of `axis` (the others at 0), sorted by its value."""
+    others = [a for a in STUDY_AXES if a != axis]
+    chosen = [r for r in rows if all(abs(r.get(o, 0.0)) < 1e-9 for o in others)
               and not r.get("truth_tools")]
     return sorted(chosen, key=lambda r: r[axis])
 
@@ -50,8 +57,9 @@ def tolerance_range(rows, axis: str, key: str = "success"):
 
 
 def tolerance_ranges(rows, key: str = "success") -> dict:
+    """Per axis; μ only when it was swept."""
     out = {}
-    for axis in AXES:
+    for axis in _axes_of(rows):
         r = tolerance_range(rows, axis, key)
         out[axis] = None if r is None else [r[0], r[1]]
     return out
@@ -66,9 +74,13 @@ def tool_outcomes(rows) -> dict:
     return {k: dict(sorted(v.items())) for k, v in out.items()}
 
 
+def _axes_of(rows) -> tuple:
+    return STUDY_AXES if len(axis_rows(rows, FRICTION_AXIS)) > 1 else AXES
+
+
 def range_details(rows) -> dict:
     out = {}
-    for axis in AXES:
+    for axis in _axes_of(rows):
         r = tolerance_range(rows, axis)
         swept = len(axis_rows(rows, axis)) > 1
         out[axis] = {"swept": swept, "range": None if r is None else [r[0], r[1]],
@@ -128,7 +140,7 @@ def write_results(out: Path, header: dict, rows: list[dict]) -> dict:
 
 def plot_axes(rows, out_path: Path, title: str, tolerance_mm: float):
     """Success against each parameter: the final tip error per one-axis point."""
-    swept = [a for a in AXES if len(axis_rows(rows, a)) > 1]
+    swept = [a for a in STUDY_AXES if len(axis_rows(rows, a)) > 1]
     fig, axes = plt.subplots(1, max(1, len(swept)), figsize=(4.2 * max(1, len(swept)), 3.6),
                              squeeze=False)
     for ax, axis in zip(axes[0], swept):
@@ -145,9 +157,10 @@ def plot_axes(rows, out_path: Path, title: str, tolerance_mm: float):
                                "other": "no final tip (start outside, solver, crash)"}
                         .get(kind, kind))
         ax.axhline(tolerance_mm, color="k", lw=0.8, ls="--", label="target tolerance")
-        lo, hi = PAPER_RANGES[axis]
-        ax.axvline(lo, color="tab:blue", lw=0.8, ls=":")
-        ax.axvline(hi, color="tab:blue", lw=0.8, ls=":", label="paper's range")
+        if axis in PAPER_RANGES:
+            lo, hi = PAPER_RANGES[axis]
+            ax.axvline(lo, color="tab:blue", lw=0.8, ls=":")
+            ax.axvline(hi, color="tab:blue", lw=0.8, ls=":", label="paper's range")
         ax.set_xlabel(AXIS_LABELS[axis])
         ax.set_ylabel("final tip error (mm)")
         ax.set_yscale("log")
@@ -182,8 +195,9 @@ def plot_heatmaps(rows, out_path: Path, title: str):
     fig, axes = plt.subplots(1, len(pairs), figsize=(4.6 * len(pairs), 4.2), squeeze=False)
     for ax, group in zip(axes[0], pairs):
         first, second = group.split("+")
-        third = next(a for a in AXES if a not in (first, second))
-        cells = [r for r in rows if abs(r[third]) < 1e-9 and not r.get("truth_tools")]
+        rest = [a for a in STUDY_AXES if a not in (first, second)]
+        cells = [r for r in rows if all(abs(r.get(a, 0.0)) < 1e-9 for a in rest)
+                 and not r.get("truth_tools")]
         # The lattice: the pair's own points, plus the 0 lines its one-axis sweeps supplied.
         xs = sorted({r[first] for r in rows if r["group"] == group} | {0.0})
         ys = sorted({r[second] for r in rows if r["group"] == group} | {0.0})
@@ -200,7 +214,8 @@ def plot_heatmaps(rows, out_path: Path, title: str):
         ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys], fontsize=7)
         ax.set_xlabel(AXIS_LABELS[first])
         ax.set_ylabel(AXIS_LABELS[second])
-        ax.set_title(f"{third} = 0 (numbers: final tip error, mm)", fontsize=8)
+        ax.set_title(f"{', '.join(a for a in rest if a != FRICTION_AXIS)} = 0 (numbers: final "
+                     "tip error, mm)", fontsize=8)
     fig.suptitle(title + ": success (green) / failure (red)", fontsize=9)
     fig.tight_layout()
     fig.savefig(out_path, dpi=120)
