@@ -141,8 +141,9 @@ class GridPoint:
     mu: float = 0.0  # wall friction of both tools (0: the frictionless statics)
 
     def key(self):
-        return (round(self.a_mm, 6), round(self.b_mm, 6), round(self.alpha_deg, 6),
-                round(self.mu, 6))
+        """(a, b, α), and μ after them when it is not 0."""
+        key = (round(self.a_mm, 6), round(self.b_mm, 6), round(self.alpha_deg, 6))
+        return key + (round(self.mu, 6),) if self.mu else key
 
     def as_dict(self) -> dict:
         return {"a_mm": self.a_mm, "b_mm": self.b_mm, "alpha_deg": self.alpha_deg,
