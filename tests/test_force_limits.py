@@ -22,6 +22,7 @@ from drake_cath.planning.planner import SearchSpace, Task
 from drake_cath.planning.rrt import PaperRRT
 from drake_cath.planning.scenario import load_scenario
 from drake_cath.statics import forces
+from drake_cath.statics.friction import SLIP_PER_SEGMENT, FrictionModel
 from drake_cath.statics.telescoping import TelescopingStatics
 
 
@@ -151,6 +152,30 @@ def test_friction_replay_stalls_where_the_push_first_exceeds_the_thrust(monkeypa
     assert rows[1]["ends"] == "stalled" and rows[1]["why"].startswith("force limit:")
     with pytest.raises(ConfigError, match=r"outside \[0, 1\]"):
         friction_replay.friction_replay(setup, plan, [1.5])
+
+
+def test_friction_solve_replay_moves_the_shapes_or_fails_the_move(monkeypatch):
+    setup, plan = _torus_replay_inputs()
+
+    def rough(model):
+        statics = setup.statics
+        other = TelescopingStatics(statics.tools, statics.l, statics.p_WB, statics.R_WB,
+                                   statics.lumen, statics.gravity_W, solver=statics.backend,
+                                   friction=model)
+        return lambda _, mu: other
+
+    monkeypatch.setattr(friction_replay, "rough_statics",
+                        rough(FrictionModel((0.1,), SLIP_PER_SEGMENT * setup.statics.l)))
+    report = friction_replay.friction_replay(setup, plan, [0.0, 0.1], friction_solve=True)
+    zero, rough_row = report["replays"]
+    assert zero["max_node_from_plan_mm"] == 0.0 and zero["ends"] == "unreached"
+    assert rough_row["ends"] == "unreached" and rough_row["max_node_from_plan_mm"] > 1e-3
+    # A lagging that cannot settle ends the replay at that move, with the reason.
+    monkeypatch.setattr(friction_replay, "rough_statics", rough(FrictionModel(
+        (0.1,), SLIP_PER_SEGMENT * setup.statics.l, lagging_iterations=1)))
+    row = friction_replay.friction_replay(setup, plan, [0.1], friction_solve=True)["replays"][0]
+    assert row["ends"] == "failed" and "did not settle" in row["why"]
+    assert row["stalled_at_step"] is not None
 
 
 @pytest.mark.parametrize("line, message", [

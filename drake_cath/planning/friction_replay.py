@@ -49,11 +49,8 @@ def friction_replay(setup, plan, mus: Sequence[float], friction_solve: bool = Fa
     for mu in mus:
         results = frictionless
         if friction_solve and mu > 0:
-            rough = build_statics(dataclasses.replace(setup.scenario,
-                                                      friction=FrictionSettings(mu=mu)),
-                                  setup.anatomy, setup.tools)
-            results = replay_steps(rough, *plan.controls())
-        rows.append(_replay_row(statics, task, limits, mu, results, frictionless[-1]))
+            results = replay_steps(rough_statics(setup, mu), *plan.controls())
+        rows.append(_replay_row(statics, task, limits, mu, results, frictionless))
     return {"plan_reached": bool(plan.result.get("reached")), "steps": len(plan.steps),
             "friction_solve": bool(friction_solve),
             "limits": {"thrust_N": {statics.tools[j].name: v for j, v in
@@ -64,8 +61,15 @@ def friction_replay(setup, plan, mus: Sequence[float], friction_solve: bool = Fa
             "replays": rows}
 
 
-def _replay_row(statics, task, limits: ForceLimits, mu: float, results, plan_end) -> dict:
-    """Where the replay `results` (V(0) first) ends at wall friction μ, and its peak push."""
+def rough_statics(setup, mu: float):
+    """The scenario's statics with wall friction μ on every tool, in the shapes."""
+    return build_statics(dataclasses.replace(setup.scenario, friction=FrictionSettings(mu=mu)),
+                         setup.anatomy, setup.tools)
+
+
+def _replay_row(statics, task, limits: ForceLimits, mu: float, results, plan_shapes) -> dict:
+    """Where the replay `results` (V(0) first) ends at wall friction μ, its peak push, and
+    how far its shapes are from the plan's (`plan_shapes`, the frictionless replay)."""
     n = len(statics.tools)
     ends, stalled_at, why, peak = "reached", None, "", 0.0
     last = len(results) - 1
@@ -93,7 +97,10 @@ def _replay_row(statics, task, limits: ForceLimits, mu: float, results, plan_end
     row = {"mu": mu, "ends": ends, "stalled_at_step": stalled_at, "why": why,
            "peak_push_N": round(peak, 6)}
     tip = results[-1].p_tip_W
-    row["tip_from_plan_mm"] = round(float(np.linalg.norm(tip - plan_end.p_tip_W)) / MM, 3)
+    row["tip_from_plan_mm"] = round(float(np.linalg.norm(
+        tip - plan_shapes[len(results) - 1].p_tip_W)) / MM, 3)
+    row["max_node_from_plan_mm"] = round(max(float(np.max(np.linalg.norm(
+        r.p_W - p.p_W, axis=1))) for r, p in zip(results, plan_shapes)) / MM, 3)
     if task.branch_goal is not None:
         branch, depth = task.tip_branch(tip)
         row["tip_branch"] = {"branch": branch, "depth_mm": round(depth / MM, 2)}

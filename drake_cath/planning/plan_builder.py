@@ -55,8 +55,13 @@ def plan_step(segments, rotations_rad, result, segment_length_mm: float,
 
 
 def provenance(statics, mode: str, seed=None, scenario_path: Optional[str] = None) -> dict:
-    return {"version": drake_cath.__version__, "seed": seed, "solver": statics.solver_name,
-            "mode": mode, "scenario": scenario_path}
+    out = {"version": drake_cath.__version__, "seed": seed, "solver": statics.solver_name,
+           "mode": mode, "scenario": scenario_path}
+    friction = getattr(statics, "friction", None)
+    if friction is not None and friction.active:  # the shapes were solved with friction
+        out["friction"] = {"mu": list(friction.mu), "slip_mm": round(friction.slip_m / MM, 9),
+                           "model": "lagged IPC friction (Li et al. 2020)"}
+    return out
 
 
 def make_plan(setup, result: PlanningResult) -> Plan:
