@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 
 from drake_cath.core.errors import ConfigError
+from drake_cath.core.paths import HARDWARE_DIR, SCENARIOS_DIR
 from drake_cath.core.tools import load_tool
 from drake_cath.planning.friction_settings import FrictionSettings, friction_model
+from drake_cath.planning.scenario import load_scenario
 from drake_cath.statics import capstan
 from drake_cath.statics.friction import (SLIP_PER_SEGMENT, FrictionModel, FrictionSolveError,
                                          base_push_N, require_shape)
@@ -99,3 +101,17 @@ def test_friction_settings_are_checked():
     bare = synthetic_tool(1e-3, length=0.1, name="bare_wire")
     with pytest.raises(ConfigError, match="bare_wire give no coating"):
         friction_model(FrictionSettings(), [bare], 1.25e-3, "s.yaml")
+
+
+@pytest.mark.parametrize("line, message", [
+    ("friction: {mu: 1.5}\n", r"friction.mu: friction coefficient 1.5 is outside \[0, 1\]"),
+    ("friction: {mu: rough}\n", "friction.mu must be auto or a number"),
+    ("friction: {mu: auto, settle_mm: 0}\n", "friction.settle_mm must be positive")])
+def test_scenario_friction_is_checked_at_load(tmp_path, line, message):
+    text = (SCENARIOS_DIR / "lcca_default.yaml").read_text() + line
+    text = text.replace("../anatomy/", str(SCENARIOS_DIR.parent / "anatomy") + "/")
+    text = text.replace("../../hardware/", str(HARDWARE_DIR) + "/")
+    path = tmp_path / "s.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=message):
+        load_scenario(path)
