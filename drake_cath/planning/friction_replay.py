@@ -140,5 +140,5 @@ def run(args: argparse.Namespace) -> int:
         tip = f"tip {branch['branch']} {branch['depth_mm']:g} mm, " if branch else "tip "
         print(f"  mu {row['mu']:<5g} {row['ends']}{where}  peak push "
               f"{row['peak_push_N']:.3g} N  {tip}{row['tip_from_plan_mm']:g} mm from the "
-              f"plan's  {row['why']}")
+              f"plan's (shapes within {row['max_node_from_plan_mm']:g} mm)  {row['why']}")
     return 0
