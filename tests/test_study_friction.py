@@ -44,8 +44,11 @@ def test_mu_axis_replays_with_friction_in_the_shapes(study):
     assert "mu" in document["tolerance_ranges"]
 
 
-def test_mu_outside_zero_one_is_refused(tmp_path, capsys):
+@pytest.mark.parametrize("extra, message", [
+    (["--axis-range", "mu=0:1.5:0.5"], "outside [0, 1]"),
+    (["--axis-range", "mu=0:0.1:0.05", "--closed-loop"], "mu axis replays open loop only")])
+def test_bad_mu_axis_is_refused(tmp_path, capsys, extra, message):
     code = main(["study", "--scenario", str(SCENARIO), "--plan", str(tmp_path / "p.json"),
-                 "--out", str(tmp_path), "--axis-range", "mu=0:1.5:0.5"])
+                 "--out", str(tmp_path), *extra])
     assert code == 2
-    assert "outside [0, 1]" in capsys.readouterr().err
+    assert message in capsys.readouterr().err

@@ -42,7 +42,7 @@ from drake_cath.core.errors import ConfigError
 from drake_cath.study import execution as study_exec
 from drake_cath.study import report as study_report
 from drake_cath.study.grid import (
-    AXES,
+    STUDY_AXES,
     GridSpec,
     check_grid_spec,
     grid_points,
@@ -64,7 +64,8 @@ def register(subparsers):
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--grid", help="grid spec YAML (drake_cath.study.grid.GridSpec)")
     p.add_argument("--axis-range", action="append", default=[], metavar="AXIS=LO:HI:STEP",
-                   help=f"one-axis sweep of an axis ({', '.join(AXES)}), e.g. a_mm=-15:15:2.5;"
+                   help=f"one-axis sweep of an axis ({', '.join(STUDY_AXES)}), e.g. "
+                        f"a_mm=-15:15:2.5;"
                         f" repeatable; only the axes given are swept")
     p.add_argument("--no-joint", action="store_true", help="skip the joint (pairwise) grid")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
@@ -228,6 +229,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--truth-tools is for --closed-loop studies; add --closed-loop.")
     if args.closed_loop and args.robust:
         raise ConfigError("--closed-loop and --robust are separate studies; run one at a time.")
+    if args.closed_loop and any(p.mu for p in grid_points(spec)):
+        raise ConfigError("the study's mu axis replays open loop only; drop mu from the grid "
+                          "(one_axis.axes, joint.pairs, --axis-range) for --closed-loop.")
     out = Path(args.out)
     common = dict(workers=args.workers, backend=args.backend, address=args.address,
                   solver=args.solver, default_frame=args.grid is None)
