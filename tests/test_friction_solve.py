@@ -1,7 +1,7 @@
 """Wall friction in the shapes (drake_cath.statics.friction, IPC's lagged friction): μ = 0 is
-bit-identical to the frictionless statics, the capstan force ratio e^{±μφ} comes out of the
-solved shapes, a push into a bend with friction needs more force and lags behind, both
-backends agree, a lagging that does not settle is never a shape, bad settings are refused."""
+bit-identical to the frictionless statics, a push into a bend with friction needs more force
+and lags behind, both backends agree, a lagging that does not settle is never a shape, bad
+settings are refused. The capstan from the solved shapes: tests/test_validation.py."""
 
 import math
 
@@ -13,7 +13,6 @@ from drake_cath.core.paths import HARDWARE_DIR, SCENARIOS_DIR
 from drake_cath.core.tools import load_tool
 from drake_cath.planning.friction_settings import FrictionSettings, friction_model
 from drake_cath.planning.scenario import load_scenario
-from drake_cath.statics import capstan
 from drake_cath.statics.friction import (SLIP_PER_SEGMENT, FrictionModel, FrictionSolveError,
                                          base_push_N, require_shape)
 from drake_cath.statics.validation import synthetic_tool, torus_tube_case
@@ -58,21 +57,6 @@ def test_push_into_a_bend_needs_more_force_and_lags():
     snopt, _ = torus_tube_case("snopt")
     snopt.friction = statics.friction
     assert np.max(np.abs(snopt.move(start, [M + 4], [theta]).p_W - rough.p_W)) < 1e-8
-
-
-def test_capstan_from_the_friction_solve():
-    """Pull a wire wrapped over 180° of a post: T e^{μφ}; pay it out: T e^{-μφ}."""
-    tool = synthetic_tool(capstan.WIRE_EI_NM2, length=0.06, name="capstan_wire")
-    rows = capstan.friction_solve_cases(tool, mus=(0.2,))
-    assert {(r["phi_deg"], r["direction"]) for r in rows} == \
-        {(phi, d) for phi in capstan.CAPSTAN_ANGLES_DEG for d in ("pull", "pay_out")}
-    for r in rows:
-        sign = 1.0 if r["direction"] == "pull" else -1.0
-        assert r["force_ratio"] == pytest.approx(
-            math.exp(sign * 0.2 * math.radians(r["phi_deg"])), rel=0.02), r
-    # Not the linearised 1 + μφ that one lagging iteration gives (1.63 at 180°).
-    pull = next(r for r in rows if r["direction"] == "pull" and r["phi_deg"] == 180)
-    assert pull["force_ratio"] > 1 + 0.2 * math.pi + 0.15
 
 
 def test_unsettled_friction_is_never_a_shape():

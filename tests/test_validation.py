@@ -83,6 +83,10 @@ def test_capstan_from_the_friction_solve_within_two_percent(report):
         sign = 1.0 if row["direction"] == "pull" else -1.0
         assert row["force_ratio"] == pytest.approx(math.exp(sign * row["mu"] * math.radians(
             row["phi_deg"])), rel=0.02), row
+    # Not the linearised 1 + μφ that one lagging iteration gives (1.63 at μ = 0.2, φ = π).
+    pull = next(r for r in rows if r["direction"] == "pull" and r["mu"] == 0.2 and
+                r["phi_deg"] == 180)
+    assert pull["force_ratio"] > 1 + 0.2 * math.pi + 0.15
 
 
 def test_elastica_matches_the_shared_reference():

@@ -6,7 +6,7 @@ The statics gives the frictionless equilibrium and the post's normal forces (its
 multipliers); forces.friction_along walks them from the tip to the base. The ratio of the
 friction-bounded pull to the frictionless one is compared with e^{μφ}.
 
-The same with friction in the shapes (friction_solve_cases): from each wrapped equilibrium the
+The same with friction in the shapes (capstan_validation's second list): from each wrapped equilibrium the
 base retracts one segment (the wire slides over the post toward the base) or inserts one
 (it slides out) as a lagged friction solve (statics/friction.py), and the base force comes
 from the force balance of the solved wire: T e^{μφ} pulling in, T e^{-μφ} paying out.
@@ -84,25 +84,32 @@ def _wrapped(statics, tool):
             yield psi_deg, M, load, result
 
 
-def capstan_cases(tool, solver: str = "fast") -> list[dict]:
-    """The capstan-type bound of forces.py at each wrap (module doc)."""
+def capstan_validation(tool, solver: str = "fast") -> tuple[list[dict], list[dict]]:
+    """(the capstan-type bound's rows, the friction solve's rows) from one sweep of wraps."""
     statics = capstan_statics(tool, solver)
+    bound, solved = [], []
+    for psi_deg, M, load, result in _wrapped(statics, tool):
+        bound += _bound_rows(statics, psi_deg, result)
+        solved += _solve_rows(statics, psi_deg, M, load, result, CAPSTAN_MUS)
+    return bound, solved
+
+
+def _bound_rows(statics, psi_deg, result) -> list[dict]:
+    psi = math.radians(psi_deg)
     rows = []
-    for psi_deg, _, _, result in _wrapped(statics, tool):
-        psi = math.radians(psi_deg)
-        # Retracting against the tip load: frictionless the base pulls T.
-        free = equilibrium_forces(statics, result, [0.0], pushes=[(-TIP_LOAD_N, "load")])
-        wrap = _wrap_angle(result)
-        for mu in CAPSTAN_MUS:
-            rough = equilibrium_forces(statics, result, [mu], pushes=[(-TIP_LOAD_N, "load")])
-            ratio = float(rough.tools[0].pull_friction_N / free.tools[0].pull_friction_N)
-            exact = math.exp(mu * psi)
-            rows.append({"name": f"capstan_mu{mu:g}_phi{psi_deg}", "mu": mu,
-                         "phi_deg": psi_deg, "wrap_deg": round(math.degrees(wrap), 3),
-                         "force_ratio": ratio, "exact": exact,
-                         "relative_error": abs(ratio - exact) / exact,
-                         "within_tolerance": bool(abs(ratio - exact) <= CAPSTAN_TOLERANCE * exact),
-                         "reference": "capstan equation e^(mu phi)"})
+    # Retracting against the tip load: frictionless the base pulls T.
+    free = equilibrium_forces(statics, result, [0.0], pushes=[(-TIP_LOAD_N, "load")])
+    wrap = _wrap_angle(result)
+    for mu in CAPSTAN_MUS:
+        rough = equilibrium_forces(statics, result, [mu], pushes=[(-TIP_LOAD_N, "load")])
+        ratio = float(rough.tools[0].pull_friction_N / free.tools[0].pull_friction_N)
+        exact = math.exp(mu * psi)
+        rows.append({"name": f"capstan_mu{mu:g}_phi{psi_deg}", "mu": mu,
+                     "phi_deg": psi_deg, "wrap_deg": round(math.degrees(wrap), 3),
+                     "force_ratio": ratio, "exact": exact,
+                     "relative_error": abs(ratio - exact) / exact,
+                     "within_tolerance": bool(abs(ratio - exact) <= CAPSTAN_TOLERANCE * exact),
+                     "reference": "capstan equation e^(mu phi)"})
     return rows
 
 
@@ -113,30 +120,24 @@ def _wrap_angle(result) -> float:
     return float(angles.max() - angles.min()) if len(p) else 0.0
 
 
-def friction_solve_cases(tool, solver: str = "fast",
-                         mus=CAPSTAN_MUS) -> list[dict]:
-    """The base's pull (retracting one segment) and pay-out force (inserting one) with the
-    friction solve over the frictionless pull, against e^{±μφ} (module doc)."""
-    statics = capstan_statics(tool, solver)
+def _solve_rows(statics, psi_deg, M, load, result, mus) -> list[dict]:
+    psi = math.radians(psi_deg)
     rows = []
-    for psi_deg, M, load, result in _wrapped(statics, tool):
-        psi = math.radians(psi_deg)
-        free = statics.solve([M - 1], [0.0], warm_start=result, tip_force_W=load)
-        free_pull = -base_push_N(statics, free, load)
-        for mu in mus:
-            model = FrictionModel((mu,), slip_m=SLIP_PER_SEGMENT * SEGMENT_M)
-            for direction, step, sign in (("pull", -1, 1.0), ("pay_out", +1, -1.0)):
-                moved = require_shape(friction_substep(statics, model, result, [M + step],
-                                                       [0.0], tip_force_W=load),
-                                      f"capstan friction solve, {direction} at {psi_deg}°")
-                ratio = -base_push_N(statics, moved, load) / free_pull
-                exact = math.exp(sign * mu * psi)
-                rows.append({"name": f"capstan_solve_{direction}_mu{mu:g}_phi{psi_deg}",
-                             "mu": mu, "phi_deg": psi_deg, "direction": direction,
-                             "force_ratio": ratio, "exact": exact,
-                             "relative_error": abs(ratio - exact) / exact,
-                             "within_tolerance": bool(abs(ratio - exact)
-                                                      <= CAPSTAN_TOLERANCE * exact),
-                             "reference": f"capstan equation e^({'+' if sign > 0 else '-'}mu "
-                                          "phi)"})
+    free = statics.solve([M - 1], [0.0], warm_start=result, tip_force_W=load)
+    free_pull = -base_push_N(statics, free, load)
+    for mu in mus:
+        model = FrictionModel((mu,), slip_m=SLIP_PER_SEGMENT * SEGMENT_M)
+        for direction, step, sign in (("pull", -1, 1.0), ("pay_out", +1, -1.0)):
+            moved = require_shape(friction_substep(statics, model, result, [M + step], [0.0],
+                                                   tip_force_W=load),
+                                  f"capstan friction solve, {direction} at {psi_deg}°")
+            ratio = -base_push_N(statics, moved, load) / free_pull
+            exact = math.exp(sign * mu * psi)
+            rows.append({"name": f"capstan_solve_{direction}_mu{mu:g}_phi{psi_deg}",
+                         "mu": mu, "phi_deg": psi_deg, "direction": direction,
+                         "force_ratio": ratio, "exact": exact,
+                         "relative_error": abs(ratio - exact) / exact,
+                         "within_tolerance": bool(abs(ratio - exact)
+                                                  <= CAPSTAN_TOLERANCE * exact),
+                         "reference": f"capstan equation e^({'+' if sign > 0 else '-'}mu phi)"})
     return rows

@@ -22,8 +22,7 @@ from drake_cath.core.errors import DrakeCathError
 from drake_cath.core.lumen import TorusLumen
 from drake_cath.core.tools import Material, TipSection, ToolSpec, load_tool
 from drake_cath.core.units import MM
-from drake_cath.statics.capstan import (CAPSTAN_TOLERANCE, WIRE_EI_NM2, capstan_cases,
-                                        friction_solve_cases)
+from drake_cath.statics.capstan import CAPSTAN_TOLERANCE, WIRE_EI_NM2, capstan_validation
 from drake_cath.statics.elastica import cantilever_references
 from drake_cath.statics.telescoping import TelescopingStatics
 
@@ -163,11 +162,11 @@ def run_validation(reference_path=None, solver: str = "snopt") -> dict:
             slope = np.polyfit(np.log(SEGMENT_COUNTS), np.log(errors), 1)[0]
             orders.append(-slope)
     cases.extend(exact_cases(solver))
-    wire = synthetic_tool(WIRE_EI_NM2, length=0.06, name="capstan_wire")
+    bound, solved = capstan_validation(synthetic_tool(WIRE_EI_NM2, length=0.06,
+                                                      name="capstan_wire"))
     return {"cases": cases, "convergence_order": float(min(orders)),
-            "capstan": {"tolerance": CAPSTAN_TOLERANCE, "solver": "fast",
-                        "cases": capstan_cases(wire),
-                        "friction_solve": friction_solve_cases(wire)}}
+            "capstan": {"tolerance": CAPSTAN_TOLERANCE, "solver": "fast", "cases": bound,
+                        "friction_solve": solved}}
 
 
 def register(subparsers):
