@@ -44,6 +44,7 @@ from drake_cath.anatomy.compiled_field import CompiledSmoothLumen
 from drake_cath.core.units import MM
 from drake_cath.statics import kernels as fk
 from drake_cath.statics import qp as fast_qp
+from drake_cath.statics import sqp_loop
 from drake_cath.statics.problem import ChainProblem, StaticsResult
 from drake_cath.statics.program import build_program, snopt_options, status_text
 
@@ -78,6 +79,9 @@ class FastSqp:
     fallback_major_iterations: int = 300
     snopt_fallback: bool = True  # False: a failed fast solve is returned as failed
     qp_tolerance: float = 1e-13  # linearised clearance, in segment lengths
+    # The whole iteration in one compiled call (sqp_loop.py) where the lumen's distance is
+    # compiled; False: SqpSolver's Python loop (the same iterates to rounding).
+    compiled_loop: bool = True
 
     def prepare(self, statics) -> None:
         _load_kernels(statics, self)
@@ -393,6 +397,7 @@ def _load_kernels(statics, backend: FastSqp) -> None:
         with _single_threaded_blas():
             out = SqpSolver(statics, problem, backend).solve(problem.gamma_rest.ravel())
         statics.make_result(problem, out.x, out.success, "", 0.0)
+        _run_sqp(statics, problem, problem.gamma_rest.ravel(), None, backend)
     except (FloatingPointError, np.linalg.LinAlgError, ValueError):
         pass  # loading, not solving, is the point
     fk.symmetric_from_upper(np.eye(3))
@@ -451,10 +456,72 @@ def _run_sqp(statics, problem, guess, warm_start, backend: FastSqp) -> FastOutco
     failed outcome that says why."""
     try:
         with _single_threaded_blas():
-            return SqpSolver(statics, problem, backend).solve(
-                guess, warm_multipliers(statics, problem, warm_start))
+            lam0 = warm_multipliers(statics, problem, warm_start)
+            compiled = (_compiled_sqp(statics, problem, guess, lam0, backend)
+                        if backend.compiled_loop and PYTHON_LOOP_ONLY == 0 else None)
+            if compiled is not None:
+                return compiled
+            return SqpSolver(statics, problem, backend).solve(guess, lam0)
     except (FloatingPointError, np.linalg.LinAlgError, ValueError) as e:
         return FastOutcome(guess, np.zeros(problem.num_segments), False, str(e), 0)
+
+
+PYTHON_LOOP_ONLY = 0  # > 0 inside python_loop_only()
+
+
+@contextlib.contextmanager
+def python_loop_only():
+    """Every fast solve inside runs SqpSolver's Python loop (bench qp records its QPs by
+    wrapping the QP kernel, which the compiled loop calls inside numba)."""
+    global PYTHON_LOOP_ONLY
+    PYTHON_LOOP_ONLY += 1
+    try:
+        yield
+    finally:
+        PYTHON_LOOP_ONLY -= 1
+
+
+_FAILED_CALL = {sqp_loop.NOT_DEFINITE: "the Lagrangian Hessian could not be made positive "
+                                       "definite",
+                sqp_loop.QP_UNSETTLED: "the wall QP did not settle (degenerate or infeasible "
+                                       "contacts)"}
+
+
+def _compiled_sqp(statics, problem, guess, lam0, backend: FastSqp) -> Optional[FastOutcome]:
+    """SqpSolver.solve as one compiled call (sqp_loop.solve), or None where it cannot run:
+    a lumen without a compiled distance, or a point only the smooth field's Python fallback
+    answers."""
+    lumen = sqp_loop.lumen_arguments(statics.has_walls, statics.lumen,
+                                     CompiledSmoothLumen.wrap(statics.lumen))
+    if lumen is None:
+        return None
+    M = problem.num_segments
+    scale = 1.0 / np.max(problem.Q)
+    contiguous = np.ascontiguousarray
+    prob = (float(statics.l), contiguous(statics.R_WB, float), contiguous(statics.p_WB, float),
+            contiguous(problem.gamma_rest, float).ravel(), contiguous(problem.Q, float),
+            contiguous(scale * problem.Q, float), float(scale),
+            contiguous(problem.node_force_W, float),
+            contiguous(-scale * problem.node_force_W, float),
+            contiguous(problem.node_radius[1:], float))
+    o = backend
+    options = tuple(float(v) for v in (
+        o.max_iterations, o.step_tolerance_rad, o.predicted_step_tolerance_rad,
+        o.quadratic_step_limit_rad, o.quadratic_previous_limit_rad, o.converged_violation,
+        o.max_step_rad, o.qp_iterations, o.qp_tolerance))
+    lam = np.zeros(M) if lam0 is None else np.maximum(np.asarray(lam0, float), 0.0)
+    x, lam, code, it = sqp_loop.solve(contiguous(guess, float).ravel().copy(), lam, prob,
+                                      *lumen, options)
+    if code == sqp_loop.NEEDS_PYTHON:
+        return None
+    if code in _FAILED_CALL:
+        raise FloatingPointError(_FAILED_CALL[code])
+    status = {sqp_loop.CONVERGED: f"converged in {it} SQP iterations",
+              sqp_loop.NON_FINITE_START: "non-finite start",
+              sqp_loop.QP_BREAKDOWN: "QP breakdown (non-finite step)",
+              sqp_loop.LINE_SEARCH_FAILED: f"line search failed at iteration {it}",
+              sqp_loop.NO_CONVERGENCE: f"no convergence in {o.max_iterations} SQP iterations"}
+    return FastOutcome(x, lam, code == sqp_loop.CONVERGED, status[code], it)
 
 
 def _solve_cold_by_insertion(statics, problem, start_time, backend: FastSqp):

@@ -1,0 +1,369 @@
+"""The fast SQP's whole iteration in one compiled call: sqp.SqpSolver.solve written for numba
+(the point, the Hessian, its factorisation with the ρ A_aᵀA_a modification or the diagonal
+shift, the wall QP, the ℓ1 line search and the second-order correction), with Python only at
+the solve boundary. The same steps in the same order as SqpSolver, through the same kernels
+and the same LAPACK routines (dpotrf, dtrtrs, dgesv from scipy's own LAPACK), so the same
+iterates to rounding; each iteration otherwise spent ~0.1 ms in Python between compiled
+kernels, as much as the kernels themselves at M = 40.
+
+For the lumens whose distance is compiled: none (free space), the torus and the anatomy's
+smooth field (CompiledSmoothLumen). A point outside the smooth field's stored band, which
+only its Python fallback answers, ends the call with NEEDS_PYTHON, and the caller runs
+SqpSolver from the start instead (so the answer is that loop's).
+"""
+
+import math
+
+import llvmlite.binding as llvm
+import numpy as np
+from numba import njit, types
+from numba.extending import get_cython_function_address
+
+from drake_cath.anatomy.compiled_field import smooth_field
+from drake_cath.core.lumen import TorusLumen, _torus_distance, _torus_hessian
+from drake_cath.statics import kernels as fk
+from drake_cath.statics import qp as fast_qp
+
+# Outcome codes (the statuses of SqpSolver.solve, and its raised errors).
+CONVERGED, NON_FINITE_START, QP_BREAKDOWN, LINE_SEARCH_FAILED, NO_CONVERGENCE, \
+    NOT_DEFINITE, QP_UNSETTLED, NEEDS_PYTHON = range(8)
+FREE_SPACE, TORUS, SMOOTH_FIELD = range(3)
+
+ARMIJO = 1e-4
+DELTA_MIN, DELTA_FIRST, DELTA_MAX = 1e-20, 1e-4, 1e40
+MERIT_ROUNDING = 1e-14
+
+# LAPACK from scipy's own library (what scipy.linalg.lapack's dpotrf and dtrtrs call), bound
+# by symbol name as qp.py binds dtrsv, so that the kernels can be cached.
+for _name in ("dpotrf", "dtrtrs", "dgesv"):
+    llvm.add_symbol(f"drake_cath_{_name}",
+                    get_cython_function_address("scipy.linalg.cython_lapack", _name))
+_chars, _ints, _doubles = (types.CPointer(t) for t in (types.uint8, types.int32,
+                                                       types.float64))
+_dpotrf = types.ExternalFunction("drake_cath_dpotrf", types.void(
+    _chars, _ints, _doubles, _ints, _ints))
+_dtrtrs = types.ExternalFunction("drake_cath_dtrtrs", types.void(
+    _chars, _chars, _chars, _ints, _ints, _doubles, _ints, _doubles, _ints, _ints))
+_dgesv = types.ExternalFunction("drake_cath_dgesv", types.void(
+    _ints, _ints, _doubles, _ints, _ints, _doubles, _ints, _ints))
+_L, _N, _T = (np.frombuffer(c, np.uint8).copy() for c in (b"L", b"N", b"T"))
+
+
+@njit(cache=True)
+def _cholesky(buffer):
+    """dpotrf('L') in place on buffer read column-major (buffer[j, i] is entry (i, j));
+    True when it factored."""
+    n = np.array([buffer.shape[0]], np.int32)
+    info = np.zeros(1, np.int32)
+    _dpotrf(_L.ctypes, n.ctypes, buffer.ctypes, n.ctypes, info.ctypes)
+    return info[0] == 0
+
+
+@njit(cache=True)
+def _triangular(L, b, transpose):
+    """dtrtrs('L', 'N' or 'T', 'N') with one right-hand side: L⁻¹b or L⁻ᵀb, L column-major."""
+    n = np.array([L.shape[0]], np.int32)
+    one = np.array([1], np.int32)
+    info = np.zeros(1, np.int32)
+    out = b.copy()
+    _dtrtrs(_L.ctypes, (_T if transpose else _N).ctypes, _N.ctypes, n.ctypes, one.ctypes,
+            L.ctypes, n.ctypes, out.ctypes, n.ctypes, info.ctypes)
+    return out
+
+
+@njit(cache=True)
+def _solve_dense(G, b):
+    """(G⁻¹b, True) by dgesv (numpy.linalg.solve's routine), or (b, False) if G is singular."""
+    k = G.shape[0]
+    buffer = G.T.copy()  # column-major G
+    out = b.copy()
+    n = np.array([k], np.int32)
+    one = np.array([1], np.int32)
+    pivots = np.empty(k, np.int32)
+    info = np.zeros(1, np.int32)
+    _dgesv(n.ctypes, one.ctypes, buffer.ctypes, n.ctypes, pivots.ctypes, out.ctypes, n.ctypes,
+           info.ctypes)
+    return out, info[0] == 0
+
+
+@njit(cache=True)
+def _distance(kind, P, torus, field):
+    """d, ∇d at world points and whether every point was answered here."""
+    if kind == TORUS:
+        center, normal, bend_radius, radius = torus
+        d, g = _torus_distance(P, center, normal, bend_radius, radius)
+        return d, g, True
+    (R_WA, p_WA, origin, h, brick, num_bricks, brick_index, coeffs, size, ratio, tile,
+     tile_index, fine_coeffs, fine_size, h_fine) = field
+    d, g, _, in_band = smooth_field(P, R_WA, p_WA, origin, h, brick, num_bricks, brick_index,
+                                    coeffs, size, ratio, tile, tile_index, fine_coeffs,
+                                    fine_size, h_fine, False)
+    return d, g, in_band.all()
+
+
+@njit(cache=True)
+def _distance_hessian(kind, P, torus, field):
+    if kind == TORUS:
+        center, normal, bend_radius, _ = torus
+        return _torus_hessian(P, center, normal, bend_radius)
+    (R_WA, p_WA, origin, h, brick, num_bricks, brick_index, coeffs, size, ratio, tile,
+     tile_index, fine_coeffs, fine_size, h_fine) = field
+    return smooth_field(P, R_WA, p_WA, origin, h, brick, num_bricks, brick_index, coeffs, size,
+                        ratio, tile, tile_index, fine_coeffs, fine_size, h_fine, True)[2]
+
+
+@njit(cache=True)
+def _point(x, prob, kind, torus, field):
+    """sqp._Point: (p, R, D, Jl, B, G, coef, p_W, f, grad, normal, c, violation, finite,
+    answered)."""
+    l, R_WB, p_WB, x_rest, Q, scaled_Q, scale, F, force_w, radius = prob
+    M = len(radius)
+    gamma = x.reshape(-1, 3)
+    p, R, D, Jl, B, G, coef = fk.chain(gamma, l, R_WB)
+    p_W = p + p_WB
+    dx = x - x_rest
+    f = scale * (0.5 * np.dot(Q * dx, dx) - np.sum(F * p_W))
+    grad = scaled_Q * dx + fk.force_gradient(p, B, G, force_w).ravel()
+    answered = True
+    if kind != FREE_SPACE:
+        d, normal, answered = _distance(kind, np.ascontiguousarray(p_W[1:]), torus, field)
+        c = (d - radius) / l
+    else:
+        normal = np.zeros((M, 3))
+        c = np.full(M, np.inf)
+    violation = 0.0
+    for k in range(M):
+        violation += max(0.0, -c[k])
+    finite = math.isfinite(f) and np.isfinite(grad).all()
+    return p, R, D, Jl, B, G, coef, p_W, f, grad, normal, c, violation, finite, answered
+
+
+@njit(cache=True)
+def _hessian(x, pt, lam, rho, prob, kind, torus, field):
+    """SqpSolver._hessian: the upper triangle of ∇²L + ρ A_aᵀA_a."""
+    l, _, _, _, _, scaled_Q, _, _, force_w, _ = prob
+    p, R, D, Jl, B, G, coef, p_W, _, _, normal, _, _, _, _ = pt
+    active = np.flatnonzero(lam > 0)
+    if len(active):
+        d2 = _distance_hessian(kind, np.ascontiguousarray(p_W[active + 1]), torus, field)
+    else:
+        d2 = np.zeros((0, 3, 3))
+    normals = np.ascontiguousarray(normal[active])
+    return fk.lagrangian_hessian(x.reshape(-1, 3), l, p, R, D, Jl, B, G, coef, force_w,
+                                 scaled_Q, active + 1, lam[active] / l, normals, d2,
+                                 rho / l ** 2)
+
+
+@njit(cache=True)
+def _plus(H, c, AtA):
+    """H + c AtA, C-ordered: read column-major it is (H + c AtA).T, which the f2py call on
+    (H + c AtA).T passes."""
+    n = H.shape[0]
+    out = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = H[i, j] + c * AtA[i, j]
+    return out
+
+
+@njit(cache=True)
+def _shifted_cholesky(Hm, state):
+    """SqpSolver._shifted_cholesky; state = [ρ, shifted, δ]. (L, -δ, ok)."""
+    n = Hm.shape[0]
+    if state[2] > 0:
+        delta, grow = max(DELTA_MIN, state[2] / 3.0), 8.0
+    else:
+        delta, grow = DELTA_FIRST, 100.0
+    while delta <= DELTA_MAX:
+        buffer = np.empty((n, n))
+        for i in range(n):
+            for j in range(n):
+                buffer[j, i] = Hm[i, j] + (delta if i == j else 0.0)
+        if _cholesky(buffer):
+            state[2] = delta
+            return buffer, -delta, True
+        delta, grow = delta * grow, 8.0
+    return np.empty((n, n)), 0.0, False
+
+
+@njit(cache=True)
+def _factor(H, pt, lam, rho, state, l):
+    """SqpSolver._factor: (L column-major, ρ ≥ 0 or -δ < 0, ok)."""
+    p, _, _, _, B, G, _, _, _, _, normal, _, _, _, _ = pt
+    active = np.flatnonzero(lam > 0)
+    n = H.shape[0]
+    buffer = H.copy()  # its C buffer read column-major is H.T: the upper triangle factored
+    if _cholesky(buffer):
+        state[1] = 0.0
+        return buffer, rho, True
+    tried = rho
+    H = fk.symmetric_from_upper(H)
+    Hm = H
+    if len(active):
+        A = fk.constraint_jacobian(p, B, G, active + 1, np.ascontiguousarray(normal[active]),
+                                   1.0 / l)
+        AtA = A.T @ A
+        top = 0.0
+        for i in range(n):
+            top = max(top, AtA[i, i])
+        count = 5 if tried == 0.0 else 4
+        rhos = np.empty(count)
+        rhos[0] = 10.0 * rho if rho else 1.0 / max(1.0, top)
+        for i in range(1, count):
+            rhos[i] = rhos[i - 1] * 10.0
+        Hm = H + (rhos[-1] - tried) * AtA
+        hopeless = False
+        if state[1] != 0.0:
+            hopeless = not _cholesky(Hm.copy())
+        if not hopeless:
+            for r in rhos:
+                buffer = _plus(H, r - tried, AtA)
+                if _cholesky(buffer):
+                    state[0], state[1] = r, 0.0
+                    return buffer, r, True
+    state[0], state[1] = 0.0, 1.0
+    return _shifted_cholesky(Hm, state)
+
+
+@njit(cache=True)
+def _solve_qp(pt, L, lam, has_walls, l, qp_tolerance, qp_iterations):
+    """SqpSolver._solve_qp: (p, λ, Yf (free rows of Yᵀ), rows, Gd, settled)."""
+    p, _, _, _, B, G, _, _, _, grad, normal, c, _, _, _ = pt
+    M = len(c)
+    z = _triangular(L, grad, False)
+    if not has_walls:
+        return (-_triangular(L, z, True), np.zeros(M), np.zeros((0, len(z))),
+                np.zeros(0, np.int64), np.zeros((0, 0)), True)
+    A = fk.constraint_jacobian(p, B, G, np.arange(M) + 1, normal, 1.0 / l)
+    step, lam_qp, free, Yt, settled = fast_qp.dual_active_set(L, A, z, c, lam, qp_tolerance,
+                                                             qp_iterations)
+    rows = np.flatnonzero(free)
+    Yf = np.ascontiguousarray(Yt[rows])
+    return step, lam_qp, Yf, rows, Yf @ Yf.T, settled
+
+
+@njit(cache=True)
+def _merit(pt, nu):
+    return pt[8] + nu * pt[12]
+
+
+@njit(cache=True)
+def solve(x0, lam0, prob, kind, torus, field, options):
+    """SqpSolver.solve from x0 with multipliers lam0 (≥ 0): (x, λ, code, iterations)."""
+    (max_iterations, step_tolerance, predicted_tolerance, quadratic_step_limit,
+     quadratic_previous_limit, converged_violation, max_step, qp_iterations,
+     qp_tolerance) = options
+    l = prob[0]
+    has_walls = kind != FREE_SPACE
+    state = np.zeros(3)  # ρ, shifted, δ of SqpSolver
+    x = x0.copy()
+    pt = _point(x, prob, kind, torus, field)
+    lam = lam0.copy()
+    if not pt[14]:
+        return x, lam, NEEDS_PYTHON, 0
+    nu = 0.0
+    have_previous, previous_step, previous_active, previous_exact = False, 0.0, \
+        np.zeros(0, np.int64), False
+    if not pt[13]:
+        return x, lam, NON_FINITE_START, 0
+    for it in range(1, int(max_iterations) + 1):
+        rho = state[0] if (lam > 0).any() else 0.0
+        H = _hessian(x, pt, lam, rho, prob, kind, torus, field)
+        L, shift, ok = _factor(H, pt, lam, rho, state, l)
+        if not ok:
+            return x0, np.zeros(len(lam)), NOT_DEFINITE, 0
+        p, lam_qp, Yf, rows, Gd, settled = _solve_qp(pt, L, lam, has_walls, l, qp_tolerance,
+                                                     int(qp_iterations))
+        if not settled:
+            return x0, np.zeros(len(lam)), QP_UNSETTLED, 0
+        if not (np.isfinite(p).all() and np.isfinite(lam_qp).all()):
+            return x, lam, QP_BREAKDOWN, it
+        lam_max = 1.1 * max(0.0, lam_qp.max() if len(lam_qp) else 0.0) + 1e-12
+        nu = max(lam_max, 0.5 * (nu + lam_max))
+        step = np.abs(p).max() if len(p) else 0.0
+        step = max(step, 0.0)
+        alpha = min(1.0, max_step / step) if step > 0 else 1.0
+        slope = np.dot(pt[9], p) - nu * pt[12]
+        phi0 = _merit(pt, nu)
+        rounding = MERIT_ROUNDING * max(abs(phi0), 1e-300)
+        new = _point(x + alpha * p, prob, kind, torus, field)
+        if not new[14]:
+            return x, lam, NEEDS_PYTHON, it
+        accepted = new[13] and _merit(new, nu) <= phi0 + ARMIJO * alpha * slope + rounding
+        new_x = x + alpha * p
+        if not accepted and alpha == 1.0 and has_walls and new[13]:
+            # SqpSolver._second_order_correction
+            act = np.flatnonzero(lam_qp[rows] > 0)
+            if len(act):
+                Ga = np.empty((len(act), len(act)))
+                for a in range(len(act)):
+                    for b in range(len(act)):
+                        Ga[a, b] = Gd[act[a], act[b]]
+                mu, solved = _solve_dense(Ga, new[11][rows[act]])
+                if solved:
+                    v = np.zeros(len(x))
+                    for a in range(len(act)):
+                        v += Yf[act[a]] * mu[a]
+                    correction = -_triangular(L, v, True)
+                    corrected_x = x + p + correction
+                    corrected = _point(corrected_x, prob, kind, torus, field)
+                    if not corrected[14]:
+                        return x, lam, NEEDS_PYTHON, it
+                    if corrected[13] and (_merit(corrected, nu)
+                                          <= phi0 + ARMIJO * slope + rounding):
+                        new, new_x, accepted = corrected, corrected_x, True
+        while not accepted:
+            alpha *= 0.5
+            if alpha < 1e-12:
+                return x, lam, LINE_SEARCH_FAILED, it
+            new_x = x + alpha * p
+            new = _point(new_x, prob, kind, torus, field)
+            if not new[14]:
+                return x, lam, NEEDS_PYTHON, it
+            accepted = new[13] and (_merit(new, nu)
+                                    <= phi0 + ARMIJO * alpha * slope + rounding)
+        lam = lam_qp
+        pt, x = new, new_x
+        active = np.flatnonzero(lam_qp > 0)
+        exact = shift >= 0.0
+        if alpha == 1.0 and pt[12] <= converged_violation:
+            same = (have_previous and len(previous_active) == len(active)
+                    and (previous_active == active).all())
+            quadratic = (same and previous_exact and exact and step <= quadratic_step_limit
+                         and previous_step <= quadratic_previous_limit
+                         and step * (step / previous_step) ** 2 <= predicted_tolerance)
+            if step <= step_tolerance or quadratic:
+                return x, lam, CONVERGED, it
+        have_previous = alpha == 1.0
+        previous_step, previous_active, previous_exact = step, active, exact
+    return x, lam, NO_CONVERGENCE, int(max_iterations)
+
+
+_NO_FIELD = (np.eye(3), np.zeros(3), np.zeros(3), 1.0, 1, np.ones(3, np.int64),
+             np.full((1, 1, 1), -1, np.int32), np.zeros(0, np.float32), 4, 1, 1,
+             np.full((0, 1, 1, 1), -1, np.int32), np.zeros(0, np.float32), 5, 1.0)
+_NO_TORUS = (np.zeros(3), np.array([0.0, 0.0, 1.0]), 1.0, 1.0)
+
+
+def lumen_arguments(has_walls: bool, lumen, compiled_lumen):
+    """(kind, torus, field) for `solve`, or None when the lumen's distance is not compiled
+    (then SqpSolver runs)."""
+    from_field = getattr(compiled_lumen, "_grid", None)
+    if not has_walls:
+        return FREE_SPACE, _NO_TORUS, _NO_FIELD
+    if isinstance(lumen, TorusLumen):
+        return TORUS, (np.ascontiguousarray(lumen.center, float),
+                       np.ascontiguousarray(lumen.normal, float), float(lumen.bend_radius),
+                       float(lumen.radius)), _NO_FIELD
+    if from_field is not None:
+        c = compiled_lumen
+        origin, h, brick, num_bricks, brick_index = c._grid
+        ratio, tile, tile_index, fine_coeffs, fine_size, h_fine = c._tiles
+        contiguous = np.ascontiguousarray
+        return SMOOTH_FIELD, _NO_TORUS, (
+            contiguous(c.R_WA, float), contiguous(c.p_WA, float), contiguous(origin, float),
+            float(h), int(brick), contiguous(num_bricks, np.int64),
+            contiguous(brick_index, np.int32), contiguous(c.coeffs), int(c.size),
+            int(ratio), int(tile), contiguous(tile_index, np.int32),
+            contiguous(fine_coeffs), int(fine_size), float(h_fine))
+    return None
