@@ -31,7 +31,7 @@ from drake_cath.planning.run import plan_scenario
 from drake_cath.planning.scenario import load_scenario, with_overrides
 from drake_cath.planning.setup import load_scenario_anatomy
 from drake_cath.statics import qp as fast_qp
-from drake_cath.statics.sqp import FastSqp
+from drake_cath.statics.sqp import FastSqp, python_loop_only
 
 try:  # in the `test` extra; the suite says how to install them when they are missing
     import daqp
@@ -73,7 +73,8 @@ def record_plan_qps(scenario=None, anatomy=None):
 
     fast_qp.dual_active_set = recording
     try:
-        outcome = plan_scenario(scenario, anatomy)
+        with python_loop_only():  # the compiled loop calls the QP inside numba
+            outcome = plan_scenario(scenario, anatomy)
     finally:
         fast_qp.dual_active_set = solve
     return records, outcome
