@@ -487,6 +487,13 @@ _FAILED_CALL = {sqp_loop.NOT_DEFINITE: "the Lagrangian Hessian could not be made
                                        "contacts)"}
 
 
+def _loop_options(o: FastSqp) -> tuple:
+    return tuple(float(v) for v in (
+        o.max_iterations, o.step_tolerance_rad, o.predicted_step_tolerance_rad,
+        o.quadratic_step_limit_rad, o.quadratic_previous_limit_rad, o.converged_violation,
+        o.max_step_rad, o.qp_iterations, o.qp_tolerance))
+
+
 def _compiled_sqp(statics, problem, guess, lam0, backend: FastSqp) -> Optional[FastOutcome]:
     """SqpSolver.solve as one compiled call (sqp_loop.solve), or None where it cannot run:
     a lumen without a compiled distance, or a point only the smooth field's Python fallback
@@ -504,11 +511,7 @@ def _compiled_sqp(statics, problem, guess, lam0, backend: FastSqp) -> Optional[F
             contiguous(problem.node_force_W, float),
             contiguous(-scale * problem.node_force_W, float),
             contiguous(problem.node_radius[1:], float))
-    o = backend
-    options = tuple(float(v) for v in (
-        o.max_iterations, o.step_tolerance_rad, o.predicted_step_tolerance_rad,
-        o.quadratic_step_limit_rad, o.quadratic_previous_limit_rad, o.converged_violation,
-        o.max_step_rad, o.qp_iterations, o.qp_tolerance))
+    options = _loop_options(backend)
     lam = np.zeros(M) if lam0 is None else np.maximum(np.asarray(lam0, float), 0.0)
     x, lam, code, it = sqp_loop.solve(contiguous(guess, float).ravel().copy(), lam, prob,
                                       *lumen, options)
@@ -520,7 +523,8 @@ def _compiled_sqp(statics, problem, guess, lam0, backend: FastSqp) -> Optional[F
               sqp_loop.NON_FINITE_START: "non-finite start",
               sqp_loop.QP_BREAKDOWN: "QP breakdown (non-finite step)",
               sqp_loop.LINE_SEARCH_FAILED: f"line search failed at iteration {it}",
-              sqp_loop.NO_CONVERGENCE: f"no convergence in {o.max_iterations} SQP iterations"}
+              sqp_loop.NO_CONVERGENCE: f"no convergence in {backend.max_iterations} SQP "
+                                        f"iterations"}
     return FastOutcome(x, lam, code == sqp_loop.CONVERGED, status[code], it)
 
 
@@ -549,8 +553,12 @@ def _solve_cold_by_insertion(statics, problem, start_time, backend: FastSqp):
             break
     if not start:
         return None  # already inside, or no depth is
-    result = None
-    for retraction in range(start, -1, -1):
+    result, retractions = None, list(range(start, -1, -1))
+    if backend.compiled_loop and PYTHON_LOOP_ONLY == 0:
+        result, done = _compiled_insertion(statics, [problems[r] for r in retractions[:-1]],
+                                           backend)
+        retractions = retractions[done:]
+    for retraction in retractions:
         # The steps on the way are bare SQP solves (checked only by its own feasibility,
         # ~1e-12 m); the last, and any the SQP cannot make, are full solves (with fallback).
         step = _bare_step(statics, problems[retraction], result, backend) if retraction \
@@ -563,6 +571,36 @@ def _solve_cold_by_insertion(statics, problem, start_time, backend: FastSqp):
     result.status += f" (cold: inserted from {start} segments back)"
     result.solve_time_s = time.perf_counter() - start_time
     return result
+
+
+def _compiled_insertion(statics, problems, backend: FastSqp):
+    """The bare steps of the cold insertion through `problems` in one compiled call
+    (sqp_loop.insert: the same solves as _bare_step's): (the last step solved, as _bare_step
+    returns it, or None; the number solved)."""
+    lumen = sqp_loop.lumen_arguments(statics.has_walls, statics.lumen,
+                                     CompiledSmoothLumen.wrap(statics.lumen))
+    if lumen is None or not problems:
+        return None, 0
+    counts = np.array([p.num_segments for p in problems], np.int64)
+    stack = np.concatenate
+    options = _loop_options(backend)
+    with _single_threaded_blas():
+        x, force, done, _, _ = sqp_loop.insert(
+            problems[0].gamma_rest.ravel().copy(), np.zeros(counts[0]), counts,
+            stack([p.gamma_rest for p in problems]), stack([p.Q for p in problems]),
+            stack([p.node_force_W for p in problems]),
+            stack([p.node_radius for p in problems]), float(statics.l),
+            np.ascontiguousarray(statics.R_WB, float), np.ascontiguousarray(statics.p_WB, float),
+            *lumen, options)
+    if done == 0:
+        return None, 0
+    problem = problems[done - 1]
+    step = types.SimpleNamespace(segments=problem.segments,
+                                 rotations_rad=problem.rotations_rad,
+                                 gamma=x.reshape(-1, 3), success=True)
+    step.multipliers = force
+    step.active_set = 1 + np.flatnonzero(force > 0)
+    return step, done
 
 
 def _bare_step(statics, problem, warm_start, backend: FastSqp):

@@ -367,3 +367,52 @@ def lumen_arguments(has_walls: bool, lumen, compiled_lumen):
             int(ratio), int(tile), contiguous(tile_index, np.int32),
             contiguous(fine_coeffs), int(fine_size), float(h_fine))
     return None
+
+
+@njit(cache=True)
+def insert(x0, lam0, counts, gamma_rest, Q, force, radius, l, R_WB, p_WB, kind, torus, field,
+           options):
+    """The bare steps of sqp._solve_cold_by_insertion in one call: solves at each segment
+    count in `counts` in turn, each from the last one's shape (extended by copies of its last
+    segment's bending, statics.initial_guess) and wall forces (moved distally by the
+    insertion, sqp.warm_multipliers), the first from x0 and lam0. The problems are stacked:
+    step k's rows are those of offset Σ_{j<k} counts[j] (force and radius: one more row per
+    step). Returns (x and wall forces (N) of the last step solved, steps done, code and
+    iterations of the last solve tried): stops at the first solve that does not converge."""
+    x, lam = x0.copy(), lam0.copy()
+    first = 0
+    done = 0
+    code, it = CONVERGED, 0
+    previous_force = np.zeros(0)
+    solved = x0.copy()
+    for k in range(len(counts)):
+        m = counts[k]
+        rest = np.ascontiguousarray(gamma_rest[first:first + m]).ravel()
+        q = np.ascontiguousarray(Q[3 * first:3 * (first + m)])
+        f = np.ascontiguousarray(force[first + k:first + k + m + 1])
+        r = np.ascontiguousarray(radius[first + k + 1:first + k + m + 1])
+        scale = 1.0 / np.max(q)
+        if k:
+            previous = x.reshape(-1, 3)
+            guess = np.empty((m, 3))
+            n = min(len(previous), m)
+            guess[:n] = previous[:n]
+            for s in range(n, m):
+                guess[s] = previous[-1]
+            x = guess.ravel()
+            # warm_multipliers(_attach_forces(λ)): λ in force units, moved m - m_prev nodes
+            shift = m - len(previous_force)
+            lam = np.zeros(m)
+            for s in range(len(previous_force)):
+                if 0 <= s + shift < m:
+                    lam[s + shift] = previous_force[s]
+            lam = lam * l / np.max(q)
+        prob = (l, R_WB, p_WB, rest, q, scale * q, scale, f, -scale * f, r)
+        x, lam, code, it = solve(x, np.maximum(lam, 0.0), prob, kind, torus, field, options)
+        if code != CONVERGED:
+            break
+        previous_force = lam / (l / np.max(q))
+        solved = x
+        done += 1
+        first += m
+    return solved, previous_force, done, code, it
