@@ -8,6 +8,7 @@ import pytest
 
 from drake_cath.planning import qp_bench
 from drake_cath.statics import qp as fast_qp
+from drake_cath.statics.sqp import python_loop_only
 from drake_cath.statics.validation import torus_tube_case
 
 daqp = pytest.importorskip("daqp")
@@ -23,9 +24,10 @@ def recorded_qps(monkeypatch, statics, steps):
 
     monkeypatch.setattr(fast_qp, "dual_active_set", recording)
     previous = None
-    for M, theta in steps:
-        previous = statics.solve([M], [theta], warm_start=previous)
-        assert previous.success and previous.solver == "fast"
+    with python_loop_only():  # the compiled loop calls the QP kernel inside numba
+        for M, theta in steps:
+            previous = statics.solve([M], [theta], warm_start=previous)
+            assert previous.success and previous.solver == "fast"
     return records
 
 
