@@ -20,7 +20,9 @@ saved an SQP iteration per insertion step, but where the wire leaves the cathete
 LSA it led the SQP to another equilibrium than SNOPT's from the same warm start (11 mm apart
 on the default arch's plan), and the plans must replay with the reference solver. The chain,
 Jacobians, Hessian, QP and the anatomy's smooth field (compiled_field.CompiledSmoothLumen) run
-compiled, BLAS single-threaded.
+compiled, BLAS single-threaded; in free space, the torus and the smooth field the whole
+iteration loop is one compiled call (sqp_loop.solve: SqpSolver.solve's iterates, bitwise on
+the bench's sequences), and SqpSolver is the loop elsewhere.
 
 A failed fast solve (iteration limit, line-search or QP breakdown) falls back to SNOPT on the
 MathematicalProgram (program.py); the result says so ("fast->snopt"). Not with
@@ -535,7 +537,14 @@ def _solve_cold_by_insertion(statics, problem, start_time, backend: FastSqp):
     From a rest shape 100 mm straight through the arch, SQP (and SNOPT) otherwise wander
     through hundreds of iterations of negative curvature to whichever equilibrium they meet;
     this one is the equilibrium the inserted tool reaches. None when the rest shape is
-    inside the lumen already (the direct solve is then the right one)."""
+    inside the lumen already (the direct solve is then the right one).
+
+    No single solve from a constructed shape stands in for the steps: in the default arch at
+    M = 45-80 the inserted tip catches on the wall (contacts [37, tip]) where one solve from
+    the rest shape clipped into the lumen, or from the rest shape itself, or steps of three
+    or more segments, slide past it to a lower-energy equilibrium 4-70 mm away, and SNOPT
+    from the rest shape finds the insertion's up to M = 70 (docs/results.md). So the steps
+    stay, as one compiled call (sqp_loop.insert)."""
     if not statics.has_walls:
         return None
     segments, rotations = list(problem.segments), list(problem.rotations_rad)
