@@ -539,11 +539,11 @@ def _solve_cold_by_insertion(statics, problem, start_time, backend: FastSqp):
     this one is the equilibrium the inserted tool reaches. None when the rest shape is
     inside the lumen already (the direct solve is then the right one).
 
-    No single solve from a constructed shape stands in for the steps: in the default arch at
-    M = 45-80 the inserted tip catches on the wall (a contact at the tip) where one solve from
-    the rest shape clipped into the lumen, or from the rest shape itself, or steps of three
-    or more segments, end in another equilibrium 4-70 mm away, and SNOPT
-    from the rest shape finds the insertion's up to M = 70 (docs/results.md). So the steps
+    No single solve from a constructed shape stands in for the steps: in the default arch
+    from M = 45 on, the inserted tip catches on the wall, and one solve from the rest shape
+    clipped into the lumen, or from the rest shape itself, or steps of three or more
+    segments, each end at some M there in another equilibrium 4-70 mm away, while SNOPT from
+    the rest shape finds the insertion's up to M = 70 (docs/results.md). So the steps
     stay, as one compiled call (sqp_loop.insert)."""
     if not statics.has_walls:
         return None
