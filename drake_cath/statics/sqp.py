@@ -549,15 +549,19 @@ def _solve_cold_by_insertion(statics, problem, start_time, backend: FastSqp):
         return None
     segments, rotations = list(problem.segments), list(problem.rotations_rad)
     lumen = CompiledSmoothLumen.wrap(statics.lumen)
+    compiled = sqp_loop.lumen_arguments(True, statics.lumen, lumen)
     start, problems = None, {0: problem}
     for retraction in range(max(segments)):
         if retraction not in problems:
             problems[retraction] = statics.problem(
                 [max(1, m - retraction) for m in segments], rotations)
         rest = problems[retraction]
-        p = fk.chain(rest.gamma_rest, statics.l, statics.R_WB)[0]
-        d, _ = lumen.signed_distance(p[1:] + statics.p_WB)
-        if np.all(d >= rest.node_radius[1:]):
+        p = fk.chain(rest.gamma_rest, statics.l, statics.R_WB)[0][1:] + statics.p_WB
+        if compiled is not None:  # (without the smooth field's slow fallback beyond its band)
+            inside = sqp_loop.inside(p, rest.node_radius[1:], *compiled)
+        else:
+            inside = np.all(lumen.signed_distance(p)[0] >= rest.node_radius[1:])
+        if inside:
             start = retraction
             break
     if not start:

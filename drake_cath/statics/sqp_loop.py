@@ -102,6 +102,14 @@ def _distance(kind, P, torus, field):
 
 
 @njit(cache=True)
+def inside(P, radius, kind, torus, field):
+    """Whether d(P_k) ≥ radius_k at every point; False at once for a point beyond the smooth
+    field's stored band, where only its fallback answers, never inside (d ≤ -band)."""
+    d, _, answered = _distance(kind, P, torus, field)
+    return answered and (d >= radius).all()
+
+
+@njit(cache=True)
 def _distance_hessian(kind, P, torus, field):
     if kind == TORUS:
         center, normal, bend_radius, _ = torus
