@@ -174,6 +174,24 @@ def _plus(H, c, AtA):
     return out
 
 
+_TILE = 32  # the copies below go tile by tile: a transposing copy of n = 240 row by row
+# misses the cache on every write (symmetric_from_upper: 41 µs against ~10 µs)
+
+
+@njit(cache=True)
+def _symmetric_from_upper(H):
+    """kernels.symmetric_from_upper, tile by tile."""
+    n = H.shape[0]
+    S = np.empty((n, n))
+    for i0 in range(0, n, _TILE):
+        for j0 in range(i0, n, _TILE):
+            for i in range(i0, min(i0 + _TILE, n)):
+                for j in range(max(i, j0), min(j0 + _TILE, n)):
+                    S[i, j] = H[i, j]
+                    S[j, i] = H[i, j]
+    return S
+
+
 @njit(cache=True)
 def _shifted_cholesky(Hm, state):
     """SqpSolver._shifted_cholesky; state = [ρ, shifted, δ]. (L, -δ, ok)."""
@@ -184,9 +202,11 @@ def _shifted_cholesky(Hm, state):
         delta, grow = DELTA_FIRST, 100.0
     while delta <= DELTA_MAX:
         buffer = np.empty((n, n))
-        for i in range(n):
-            for j in range(n):
-                buffer[j, i] = Hm[i, j] + (delta if i == j else 0.0)
+        for i0 in range(0, n, _TILE):
+            for j0 in range(0, n, _TILE):
+                for i in range(i0, min(i0 + _TILE, n)):
+                    for j in range(j0, min(j0 + _TILE, n)):
+                        buffer[j, i] = Hm[i, j] + (delta if i == j else 0.0)
         if _cholesky(buffer):
             state[2] = delta
             return buffer, -delta, True
@@ -205,7 +225,7 @@ def _factor(H, pt, lam, rho, state, l):
         state[1] = 0.0
         return buffer, rho, True
     tried = rho
-    H = fk.symmetric_from_upper(H)
+    H = _symmetric_from_upper(H)
     Hm = H
     if len(active):
         A = fk.constraint_jacobian(p, B, G, active + 1, np.ascontiguousarray(normal[active]),
@@ -221,14 +241,21 @@ def _factor(H, pt, lam, rho, state, l):
             rhos[i] = rhos[i - 1] * 10.0
         Hm = H + (rhos[-1] - tried) * AtA
         hopeless = False
+        largest = np.empty((0, 0))  # the factor of Hm, when the check made it
         if state[1] != 0.0:
-            hopeless = not _cholesky(Hm.copy())
+            largest = Hm.copy()
+            hopeless = not _cholesky(largest)
         if not hopeless:
-            for r in rhos:
-                buffer = _plus(H, r - tried, AtA)
-                if _cholesky(buffer):
-                    state[0], state[1] = r, 0.0
-                    return buffer, r, True
+            for k in range(count):
+                r = rhos[k]
+                if k == count - 1 and largest.shape[0] == n:
+                    buffer = largest  # H + (ρ_last - tried) AtA, factored already
+                else:
+                    buffer = _plus(H, r - tried, AtA)
+                    if not _cholesky(buffer):
+                        continue
+                state[0], state[1] = r, 0.0
+                return buffer, r, True
     state[0], state[1] = 0.0, 1.0
     return _shifted_cholesky(Hm, state)
 
