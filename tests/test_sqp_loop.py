@@ -72,3 +72,16 @@ def test_a_point_outside_the_fields_band_is_left_to_the_python_loop(cases):
         python = sqp._run_sqp(statics, problem, far.ravel(), None, statics.backend)
     either = sqp._run_sqp(statics, problem, far.ravel(), None, statics.backend)
     assert either.status == python.status and np.array_equal(either.x, python.x)
+
+
+def test_a_problem_with_an_energy_term_the_loop_lacks_takes_the_python_loop(cases):
+    """The compiled loop evaluates the elastic energy, the node forces and the walls only:
+    a problem carrying another term (a friction dissipation) must not reach it."""
+    statics, theta = cases["torus"]
+    problem = statics.problem([20], [theta])
+    lam0 = np.zeros(problem.num_segments)
+    guess = problem.gamma_rest.ravel()
+    assert sqp._compiled_sqp(statics, problem, guess, lam0, statics.backend) is not None
+    problem.friction = object()
+    assert sqp._compiled_sqp(statics, problem, guess, lam0, statics.backend) is None
+    assert sqp._compiled_insertion(statics, [problem], statics.backend) == (None, 0)

@@ -489,6 +489,12 @@ _FAILED_CALL = {sqp_loop.NOT_DEFINITE: "the Lagrangian Hessian could not be made
                                        "contacts)"}
 
 
+def _has_extra_terms(problem) -> bool:
+    """A term of the energy beyond the elastic, the node forces and the walls (a `friction`
+    term, say), which only SqpSolver evaluates: such problems take the Python loop."""
+    return getattr(problem, "friction", None) is not None
+
+
 def _loop_options(o: FastSqp) -> tuple:
     return tuple(float(v) for v in (
         o.max_iterations, o.step_tolerance_rad, o.predicted_step_tolerance_rad,
@@ -502,7 +508,7 @@ def _compiled_sqp(statics, problem, guess, lam0, backend: FastSqp) -> Optional[F
     answers."""
     lumen = sqp_loop.lumen_arguments(statics.has_walls, statics.lumen,
                                      CompiledSmoothLumen.wrap(statics.lumen))
-    if lumen is None:
+    if lumen is None or _has_extra_terms(problem):
         return None
     M = problem.num_segments
     scale = 1.0 / np.max(problem.Q)
@@ -592,7 +598,7 @@ def _compiled_insertion(statics, problems, backend: FastSqp):
     returns it, or None; the number solved)."""
     lumen = sqp_loop.lumen_arguments(statics.has_walls, statics.lumen,
                                      CompiledSmoothLumen.wrap(statics.lumen))
-    if lumen is None or not problems:
+    if lumen is None or not problems or any(_has_extra_terms(p) for p in problems):
         return None, 0
     counts = np.array([p.num_segments for p in problems], np.int64)
     stack = np.concatenate
