@@ -20,7 +20,9 @@ saved an SQP iteration per insertion step, but where the wire leaves the cathete
 LSA it led the SQP to another equilibrium than SNOPT's from the same warm start (11 mm apart
 on the default arch's plan), and the plans must replay with the reference solver. The chain,
 Jacobians, Hessian, QP and the anatomy's smooth field (compiled_field.CompiledSmoothLumen) run
-compiled, BLAS single-threaded.
+compiled, BLAS single-threaded; in free space, the torus and the smooth field the whole
+iteration loop is one compiled call (sqp_loop.solve: SqpSolver.solve's iterates, bitwise on
+the bench's sequences), and SqpSolver is the loop elsewhere.
 
 A failed fast solve (iteration limit, line-search or QP breakdown) falls back to SNOPT on the
 MathematicalProgram (program.py); the result says so ("fast->snopt"). Not with
@@ -44,6 +46,7 @@ from drake_cath.anatomy.compiled_field import CompiledSmoothLumen
 from drake_cath.core.units import MM
 from drake_cath.statics import kernels as fk
 from drake_cath.statics import qp as fast_qp
+from drake_cath.statics import sqp_loop
 from drake_cath.statics.problem import ChainProblem, StaticsResult
 from drake_cath.statics.program import build_program, snopt_options, status_text
 
@@ -78,6 +81,9 @@ class FastSqp:
     fallback_major_iterations: int = 300
     snopt_fallback: bool = True  # False: a failed fast solve is returned as failed
     qp_tolerance: float = 1e-13  # linearised clearance, in segment lengths
+    # The whole iteration in one compiled call (sqp_loop.py) where the lumen's distance is
+    # compiled; False: SqpSolver's Python loop (the same iterates to rounding).
+    compiled_loop: bool = True
 
     def prepare(self, statics) -> None:
         _load_kernels(statics, self)
@@ -412,6 +418,7 @@ def _load_kernels(statics, backend: FastSqp) -> None:
         with _single_threaded_blas():
             out = SqpSolver(statics, problem, backend).solve(problem.gamma_rest.ravel())
         statics.make_result(problem, out.x, out.success, "", 0.0)
+        _run_sqp(statics, problem, problem.gamma_rest.ravel(), None, backend)
     except (FloatingPointError, np.linalg.LinAlgError, ValueError):
         pass  # loading, not solving, is the point
     fk.symmetric_from_upper(np.eye(3))
@@ -470,10 +477,82 @@ def _run_sqp(statics, problem, guess, warm_start, backend: FastSqp) -> FastOutco
     failed outcome that says why."""
     try:
         with _single_threaded_blas():
-            return SqpSolver(statics, problem, backend).solve(
-                guess, warm_multipliers(statics, problem, warm_start))
+            lam0 = warm_multipliers(statics, problem, warm_start)
+            compiled = (_compiled_sqp(statics, problem, guess, lam0, backend)
+                        if backend.compiled_loop and PYTHON_LOOP_ONLY == 0 else None)
+            if compiled is not None:
+                return compiled
+            return SqpSolver(statics, problem, backend).solve(guess, lam0)
     except (FloatingPointError, np.linalg.LinAlgError, ValueError) as e:
         return FastOutcome(guess, np.zeros(problem.num_segments), False, str(e), 0)
+
+
+PYTHON_LOOP_ONLY = 0  # > 0 inside python_loop_only()
+
+
+@contextlib.contextmanager
+def python_loop_only():
+    """Every fast solve inside runs SqpSolver's Python loop (bench qp records its QPs by
+    wrapping the QP kernel, which the compiled loop calls inside numba)."""
+    global PYTHON_LOOP_ONLY
+    PYTHON_LOOP_ONLY += 1
+    try:
+        yield
+    finally:
+        PYTHON_LOOP_ONLY -= 1
+
+
+_FAILED_CALL = {sqp_loop.NOT_DEFINITE: "the Lagrangian Hessian could not be made positive "
+                                       "definite",
+                sqp_loop.QP_UNSETTLED: "the wall QP did not settle (degenerate or infeasible "
+                                       "contacts)"}
+
+
+def _has_extra_terms(problem) -> bool:
+    """A term of the energy beyond the elastic, the node forces and the walls (a `friction`
+    term, say), which only SqpSolver evaluates: such problems take the Python loop."""
+    return getattr(problem, "friction", None) is not None
+
+
+def _loop_options(o: FastSqp) -> tuple:
+    return tuple(float(v) for v in (
+        o.max_iterations, o.step_tolerance_rad, o.predicted_step_tolerance_rad,
+        o.quadratic_step_limit_rad, o.quadratic_previous_limit_rad, o.converged_violation,
+        o.max_step_rad, o.qp_iterations, o.qp_tolerance))
+
+
+def _compiled_sqp(statics, problem, guess, lam0, backend: FastSqp) -> Optional[FastOutcome]:
+    """SqpSolver.solve as one compiled call (sqp_loop.solve), or None where it cannot run:
+    a lumen without a compiled distance, or a point only the smooth field's Python fallback
+    answers."""
+    lumen = sqp_loop.lumen_arguments(statics.has_walls, statics.lumen,
+                                     CompiledSmoothLumen.wrap(statics.lumen))
+    if lumen is None or _has_extra_terms(problem):
+        return None
+    M = problem.num_segments
+    scale = 1.0 / np.max(problem.Q)
+    contiguous = np.ascontiguousarray
+    prob = (float(statics.l), contiguous(statics.R_WB, float), contiguous(statics.p_WB, float),
+            contiguous(problem.gamma_rest, float).ravel(), contiguous(problem.Q, float),
+            contiguous(scale * problem.Q, float), float(scale),
+            contiguous(problem.node_force_W, float),
+            contiguous(-scale * problem.node_force_W, float),
+            contiguous(problem.node_radius[1:], float))
+    options = _loop_options(backend)
+    lam = np.zeros(M) if lam0 is None else np.maximum(np.asarray(lam0, float), 0.0)
+    x, lam, code, it = sqp_loop.solve(contiguous(guess, float).ravel().copy(), lam, prob,
+                                      *lumen, options)
+    if code == sqp_loop.NEEDS_PYTHON:
+        return None
+    if code in _FAILED_CALL:
+        raise FloatingPointError(_FAILED_CALL[code])
+    status = {sqp_loop.CONVERGED: f"converged in {it} SQP iterations",
+              sqp_loop.NON_FINITE_START: "non-finite start",
+              sqp_loop.QP_BREAKDOWN: "QP breakdown (non-finite step)",
+              sqp_loop.LINE_SEARCH_FAILED: f"line search failed at iteration {it}",
+              sqp_loop.NO_CONVERGENCE: f"no convergence in {backend.max_iterations} SQP "
+                                        f"iterations"}
+    return FastOutcome(x, lam, code == sqp_loop.CONVERGED, status[code], it)
 
 
 def _solve_cold_by_insertion(statics, problem, start_time, backend: FastSqp):
@@ -483,26 +562,41 @@ def _solve_cold_by_insertion(statics, problem, start_time, backend: FastSqp):
     From a rest shape 100 mm straight through the arch, SQP (and SNOPT) otherwise wander
     through hundreds of iterations of negative curvature to whichever equilibrium they meet;
     this one is the equilibrium the inserted tool reaches. None when the rest shape is
-    inside the lumen already (the direct solve is then the right one)."""
+    inside the lumen already (the direct solve is then the right one).
+
+    No single solve from a constructed shape stands in for the steps: in the default arch
+    from M = 45 on, the inserted tip catches on the wall, and one solve from the rest shape
+    clipped into the lumen, or from the rest shape itself, or steps of three or more
+    segments, each end at some M there in another equilibrium 4-70 mm away, while SNOPT from
+    the rest shape finds the insertion's up to M = 70 (docs/results.md). So the steps
+    stay, as one compiled call (sqp_loop.insert)."""
     if not statics.has_walls:
         return None
     segments, rotations = list(problem.segments), list(problem.rotations_rad)
     lumen = CompiledSmoothLumen.wrap(statics.lumen)
+    compiled = sqp_loop.lumen_arguments(True, statics.lumen, lumen)
     start, problems = None, {0: problem}
     for retraction in range(max(segments)):
         if retraction not in problems:
             problems[retraction] = statics.problem(
                 [max(1, m - retraction) for m in segments], rotations)
         rest = problems[retraction]
-        p = fk.chain(rest.gamma_rest, statics.l, statics.R_WB)[0]
-        d, _ = lumen.signed_distance(p[1:] + statics.p_WB)
-        if np.all(d >= rest.node_radius[1:]):
+        p = fk.chain(rest.gamma_rest, statics.l, statics.R_WB)[0][1:] + statics.p_WB
+        if compiled is not None:  # (without the smooth field's slow fallback beyond its band)
+            inside = sqp_loop.inside(p, rest.node_radius[1:], *compiled)
+        else:
+            inside = np.all(lumen.signed_distance(p)[0] >= rest.node_radius[1:])
+        if inside:
             start = retraction
             break
     if not start:
         return None  # already inside, or no depth is
-    result = None
-    for retraction in range(start, -1, -1):
+    result, retractions = None, list(range(start, -1, -1))
+    if backend.compiled_loop and PYTHON_LOOP_ONLY == 0:
+        result, done = _compiled_insertion(statics, [problems[r] for r in retractions[:-1]],
+                                           backend)
+        retractions = retractions[done:]
+    for retraction in retractions:
         # The steps on the way are bare SQP solves (checked only by its own feasibility,
         # ~1e-12 m); the last, and any the SQP cannot make, are full solves (with fallback).
         step = _bare_step(statics, problems[retraction], result, backend) if retraction \
@@ -515,6 +609,36 @@ def _solve_cold_by_insertion(statics, problem, start_time, backend: FastSqp):
     result.status += f" (cold: inserted from {start} segments back)"
     result.solve_time_s = time.perf_counter() - start_time
     return result
+
+
+def _compiled_insertion(statics, problems, backend: FastSqp):
+    """The bare steps of the cold insertion through `problems` in one compiled call
+    (sqp_loop.insert: the same solves as _bare_step's): (the last step solved, as _bare_step
+    returns it, or None; the number solved)."""
+    lumen = sqp_loop.lumen_arguments(statics.has_walls, statics.lumen,
+                                     CompiledSmoothLumen.wrap(statics.lumen))
+    if lumen is None or not problems or any(_has_extra_terms(p) for p in problems):
+        return None, 0
+    counts = np.array([p.num_segments for p in problems], np.int64)
+    stack = np.concatenate
+    options = _loop_options(backend)
+    with _single_threaded_blas():
+        x, force, done, _, _ = sqp_loop.insert(
+            problems[0].gamma_rest.ravel().copy(), np.zeros(counts[0]), counts,
+            stack([p.gamma_rest for p in problems]), stack([p.Q for p in problems]),
+            stack([p.node_force_W for p in problems]),
+            stack([p.node_radius for p in problems]), float(statics.l),
+            np.ascontiguousarray(statics.R_WB, float), np.ascontiguousarray(statics.p_WB, float),
+            *lumen, options)
+    if done == 0:
+        return None, 0
+    problem = problems[done - 1]
+    step = types.SimpleNamespace(segments=problem.segments,
+                                 rotations_rad=problem.rotations_rad,
+                                 gamma=x.reshape(-1, 3), success=True)
+    step.multipliers = force
+    step.active_set = 1 + np.flatnonzero(force > 0)
+    return step, done
 
 
 def _bare_step(statics, problem, warm_start, backend: FastSqp):
