@@ -8,7 +8,9 @@ first frame), and lift.lift searches the rotations from there.
 When even the best model shape leaves the observed far end more than MISMATCH_PX away, the
 model cannot explain the frame (the real tools are not the model's): the estimate says so,
 and its tip is then the observed far end itself, lifted to the depth of the model's (a
-single plane measures the other two coordinates), rather than the model's wrong tip.
+single plane measures the other two coordinates), rather than the model's wrong tip. With
+two views (biplane) the observed far end is triangulated instead: the midpoint of the
+shortest segment between the two pixels' rays, which needs no model depth.
 """
 
 import dataclasses
@@ -40,6 +42,7 @@ class Estimate:
     seconds: float = 0.0
     mismatch_px: float = 0.0  # the model's far end from the observed one
     observed_tip_W: Optional[np.ndarray] = None  # the observed far end at the model's depth
+    observations: Optional[list] = None  # the wire in each view (biplane: two)
 
     @property
     def model_mismatch(self) -> bool:
@@ -57,19 +60,38 @@ class Estimate:
         return configuration_m_rad(self.segments, self.rotations_rad, segment_length_m)
 
 
+def triangulate(carms, pixels) -> np.ndarray:
+    """The point nearest to every view's ray through its pixel (least squares)."""
+    A, b = np.zeros((3, 3)), np.zeros(3)
+    for carm, pixel in zip(carms, pixels):
+        w = carm.back_project(pixel, carm.sid)[0] - carm.source_W
+        w /= np.linalg.norm(w)
+        P = np.eye(3) - np.outer(w, w)
+        A += P
+        b += P @ carm.source_W
+    return np.linalg.solve(A, b)
+
+
 class WireEstimator:
-    def __init__(self, carm: CArm, statics, rotated: list):
-        self.carm = carm
+    """`carm`: one C-arm, or a list of them (biplane: the frames come as a list too)."""
+
+    def __init__(self, carm, statics, rotated: list):
+        self.carms = [carm] if isinstance(carm, CArm) else list(carm)
+        self.carm = self.carms[0]
         self.statics = statics  # the model: replaced when the anatomy is registered again
         self.rotated = list(rotated)
-        self.base_px = carm.project(statics.p_WB)[0][0]
+        self.base_px = [c.project(statics.p_WB)[0][0] for c in self.carms]
 
-    def estimate(self, log_attenuation: np.ndarray, commanded_m_rad,
+    def estimate(self, log_attenuation, commanded_m_rad,
                  previous: Optional[Estimate]) -> Estimate:
+        """`log_attenuation`: the live frame, or a list of one per C-arm."""
         started = time.perf_counter()
         commanded = np.asarray(commanded_m_rad, float)
         segments, _ = segments_and_rotations(commanded, self.statics.l)
-        observation = find_wire(log_attenuation, self.base_px)
+        frames = [log_attenuation] if isinstance(log_attenuation, np.ndarray) \
+            else list(log_attenuation)
+        views = [find_wire(f, base) for f, base in zip(frames, self.base_px)]
+        observation = next((v for v in views if not v.found), views[0])
         if not observation.found:
             return Estimate(False, observation.reason, commanded_m_rad=commanded,
                             seconds=time.perf_counter() - started)
@@ -79,15 +101,20 @@ class WireEstimator:
             warm = previous.shape
         else:
             guess, warm = commanded[1::2], None
-        lifted = lift(self.statics, self.carm, observation, warm, segments, guess, self.rotated)
+        lifted = lift(self.statics, self.carms, views, warm, segments, guess, self.rotated)
         if lifted is None:
             return Estimate(False, "no model configuration near the command solves",
                             commanded_m_rad=commanded, tip_px=observation.tip_px,
                             seconds=time.perf_counter() - started)
         far_end = lifted.result.p_W[max(lifted.segments)]
-        far_px, depth = self.carm.project(far_end)
-        mismatch = float(np.linalg.norm(far_px[0] - observation.tip_px))
-        observed = self.carm.back_project(observation.tip_px, depth)[0]
+        mismatch = max(float(np.linalg.norm(c.project(far_end)[0][0] - v.tip_px))
+                       for c, v in zip(self.carms, views))
+        if len(views) > 1:
+            observed = triangulate(self.carms, [v.tip_px for v in views])
+        else:
+            observed = self.carm.back_project(observation.tip_px,
+                                              self.carm.project(far_end)[1])[0]
         return Estimate(True, "", lifted.segments, lifted.rotations_rad, commanded,
                         lifted.result, observation.tip_px, observation.path_px,
-                        lifted.cost_px, time.perf_counter() - started, mismatch, observed)
+                        lifted.cost_px, time.perf_counter() - started, mismatch, observed,
+                        views)

@@ -53,10 +53,24 @@ def shape_cost_px(carm: CArm, result: StaticsResult, observation: WireObservatio
     return along + tip
 
 
+def views_cost_px(carms: Sequence[CArm], result: StaticsResult, observations) -> float:
+    """The mean of shape_cost_px over the views (a biplane's two, or one)."""
+    return float(np.mean([shape_cost_px(c, result, o) for c, o in zip(carms, observations)]))
+
+
+def as_views(carm, observation) -> tuple[list, list]:
+    """One C-arm and its observation, or a list of each (biplane), as two lists."""
+    if isinstance(carm, CArm):
+        return [carm], [observation]
+    return list(carm), list(observation)
+
+
 def lift(statics, carm: CArm, observation: WireObservation, previous: Optional[StaticsResult],
          segments: Sequence[int], rotations_guess_rad: Sequence[float], rotated: Sequence[int],
          steps_deg: Sequence[float] = STEPS_DEG) -> Optional[ShapeEstimate]:
-    """The best-matching configuration near the guess, or None if no candidate solves."""
+    """The best-matching configuration near the guess, or None if no candidate solves.
+    `carm` and `observation` may be lists, one per view (biplane): the cost is their mean."""
+    carms, observations = as_views(carm, observation)
     segments = [int(m) for m in segments]
     cache: dict = {}
     guess = np.asarray(rotations_guess_rad, float)
@@ -66,7 +80,7 @@ def lift(statics, carm: CArm, observation: WireObservation, previous: Optional[S
         if key not in cache:
             result = statics.move(previous, segments, list(rotations))
             prior = float(np.sum((np.degrees(np.asarray(rotations) - guess) / PRIOR_DEG)**2))
-            cache[key] = (shape_cost_px(carm, result, observation) + prior if result.success
+            cache[key] = (views_cost_px(carms, result, observations) + prior if result.success
                           else math.inf, result)
         return cache[key]
 

@@ -30,7 +30,7 @@ from drake_cath.imaging.carm import CArm, CArmSpec
 from drake_cath.imaging.estimator import WireEstimator
 from drake_cath.imaging.register import LumenRegistration
 from drake_cath.imaging.render import CM, DSA_WINDOW, Renderer, from_grey8
-from drake_cath.loop.replan import Replanner, ReplanFailed
+from drake_cath.loop.replan import Replanner, ReplanFailed, uncertainty_offsets
 from drake_cath.loop.truth import TruthWorld
 from drake_cath.planning.setup import Setup
 from drake_cath.systems.estimator_system import EstimatorSystem
@@ -56,6 +56,11 @@ class RunOptions:
     seed: int = 0
     replan_max_explored: Optional[int] = None
     replan_time_budget_s: Optional[float] = 60.0
+    # Fit the tools' parameters (bends, relative EI, hub loss) to the frames before a replan.
+    fit_tools: bool = True
+    # Check each replan's moves in the worlds within the registration's uncertainty (off: in
+    # the cases measured it found no robust plan and only added replans; docs/results.md).
+    robust_replans: bool = False
 
 
 @dataclasses.dataclass
@@ -107,6 +112,7 @@ def run(nominal: Setup, plan: Plan, truth: TruthWorld, options: RunOptions) -> R
     replanner = Replanner(nominal, options.replan_max_explored, options.replan_time_budget_s)
     estimator = WireEstimator(carm, nominal.statics,
                               [j for j in range(len(tools)) if nominal.space.rotates(j)])
+    replanner.attach_estimator(estimator, options.fit_tools)
     task = nominal.task
     builder = DiagramBuilder()
     source = builder.AddNamedSystem("plan_source", PlanSource(
@@ -167,6 +173,9 @@ def run(nominal: Setup, plan: Plan, truth: TruthWorld, options: RunOptions) -> R
                         "evaluations": found.evaluations, "seconds": round(found.seconds, 2)}
         model = nominal.moved(found.X_AAp)
         replanner.set_model(model)
+        if options.robust_replans:
+            replanner.set_uncertain_models([nominal.moved(truth.frame.X_AAp(
+                *(np.asarray(pose) + offset))) for offset in uncertainty_offsets()])
         estimator.statics = model.statics
         try:
             source.set_schedule(source_context, replanner.plan_from(

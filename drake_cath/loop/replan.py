@@ -6,6 +6,12 @@ the estimated configuration: the wire's equilibrium depends on its history. The 
 steps are applied as changes to the current command (the robot continues from where it is),
 whole plan steps, and refused when an insertion leaves the robot's travel. Every replan is
 logged (`log`), a failed one too, before the run stops.
+
+With a tool estimator attached (`attach_estimator`), a replan after the model was seen wrong
+first fits the tools' parameters to the frames seen so far (imaging.toolfit: bend offsets,
+relative stiffness, hub loss); when the fitted tools explain the frames better than the
+model's, the model (planner and estimator) takes them, the replan starts from the fitted
+tools' replayed shape, and commanded turns are scaled up for the estimated hub loss.
 """
 
 import dataclasses
@@ -14,18 +20,45 @@ import time
 
 import numpy as np
 
-from drake_cath.core.configuration import configuration_m_rad
+from drake_cath.core.configuration import configuration_m_rad, segments_and_rotations
 from drake_cath.core.errors import PlanningError
 from drake_cath.core.units import MM
+from drake_cath.imaging.toolfit import SeenFrame, ToolEstimator
 from drake_cath.planning.guided import GuidedSearch, build_geodesic
 from drake_cath.planning.rrt import PaperRRT
+from drake_cath.planning.scenario import build_statics
 from drake_cath.planning.setup import Setup
+from drake_cath.systems.hub_loss import turned_rotations
 from drake_cath.systems.plan_source import ReplanRequest, Schedule
 
+
+# A replan's moves must stay out of the avoid regions in every world within the
+# registration's uncertainty too (uncertain_models): in the default arch a plan replayed with
+# the registration 0.76 mm off (b) took the wire into the LSA where the model said it passed.
+# Up to this many replans ban such a move and search again; then the first plan that reached
+# is kept (the loop still watches it).
+ROBUST_REPLANS = 2
+# The registration's uncertainty in (a mm, b mm, α deg): the issue's accuracy requirement,
+# above the worst error measured on the default arch (0.75 mm, 0.83 mm, 0.49°, results.md).
+REGISTRATION_UNCERTAINTY = (1.0, 1.0, 1.0)
+
+
+def uncertainty_offsets(spread=REGISTRATION_UNCERTAINTY) -> list:
+    """± each pose parameter's uncertainty, one at a time."""
+    out = []
+    for i, d in enumerate(spread):
+        for sign in (1.0, -1.0):
+            offset = [0.0] * len(spread)
+            offset[i] = sign * d
+            out.append(offset)
+    return out
 
 # Retractions out of an avoid region before the run stops: each one means the model predicted
 # a safe move that the real tools did not take, and the next plan comes from the same model.
 MAX_RETRACTIONS = 3
+# How many safe frames back a retraction goes: the last, then farther (each a share of the
+# planner's budget).
+RETREATS = (1, 4, 8)
 
 
 class ReplanFailed(PlanningError):
@@ -57,13 +90,87 @@ class Replanner:
         self.retractions = 0
         self.banned: set = set()  # (from, to) configuration moves seen to enter an avoid region
         self._geodesic = None
+        self.estimator = None  # the WireEstimator whose model follows the fitted tools
+        self.tool_estimator: ToolEstimator | None = None
+        self.hub_loss = 0.0  # the fitted hub loss: commanded turns are scaled up for it
+        self._fit_record = None
+        self._fitted_frames = 0  # the frames logged at the last fit
+        self.uncertain_models: list = []  # the registered world moved within its uncertainty
         p = model.scenario.planner
         self.max_explored = max_explored or p.max_explored
         self.time_budget_s = time_budget_s or p.time_budget_s
 
     def set_model(self, model: Setup):
         self.model, self._geodesic = model, None
+        self.uncertain_models = [Setup(u.scenario, u.anatomy, model.tools,
+                                       build_statics(u.scenario, u.anatomy, model.tools),
+                                       u.task, u.space) for u in self.uncertain_models]
 
+    def set_uncertain_models(self, models: list):
+        """The registered world moved within the registration's uncertainty (Setups with
+        the model's tools): each replan's moves are checked in them."""
+        self.uncertain_models = list(models)
+
+    def first_unsafe_move(self, path) -> tuple | None:
+        """The first move of the path (parent key, child key) that fails or enters an avoid
+        region in one of the uncertain worlds, the path's root shape settled there first."""
+        for world in self.uncertain_models:
+            previous = world.statics.move(path[0].result, list(path[0].segments),
+                                          list(path[0].rotations_rad))
+            for before, node in zip(path[:-1], path[1:]):
+                if not previous.success:
+                    break
+                previous = world.statics.move(previous, list(node.segments),
+                                              list(node.rotations_rad))
+                if not previous.success or world.task.entered_avoid(
+                        previous.p_W[: max(previous.segments) + 1]) is not None:
+                    return before.key, node.key
+        return None
+
+    def attach_estimator(self, estimator, fit_tools: bool = True):
+        """The wire estimator (its model changes with the fitted tools) and, with
+        `fit_tools`, the tool-parameter fit before each replan."""
+        self.estimator = estimator
+        if fit_tools:
+            initial = self.model.space.initial_rotations_rad
+            self.tool_estimator = ToolEstimator(
+                self.model.tools,
+                lambda tools: build_statics(self.model.scenario, self.model.anatomy, tools),
+                lambda commanded, loss: turned_rotations(commanded, initial, loss),
+                estimator.carms, estimator.rotated)
+
+    def fit_tools(self, configuration_m_rad, entered: bool = False):
+        """Fits the tools to the frames so far; when they explain the frames better, the model
+        takes them. Returns the fitted tools' shape at each logged frame (None: no change).
+        A fit is made only when the model was seen wrong since the last one: the tools in an
+        avoid region it predicted safe (`entered`), or a frame whose far end it cannot reach
+        (Estimate.model_mismatch)."""
+        self._fit_record = None
+        if self.tool_estimator is None:
+            return None
+        recent = [e for _, _, e in self.estimates[self._fitted_frames:]]
+        if not entered and not any(e.model_mismatch for e in recent):
+            return None
+        self._fitted_frames = len(self.estimates)
+        history = [SeenFrame(np.asarray(e.commanded_m_rad, float),
+                             e.observations if e.found else None) for _, _, e in self.estimates]
+        if not history or not np.allclose(history[-1].commanded_m_rad, configuration_m_rad):
+            history.append(SeenFrame(np.asarray(configuration_m_rad, float)))
+        fit = self.tool_estimator.fit(history)
+        if fit is None:
+            return None
+        self._fit_record = {**fit.record(), "accepted": bool(fit.cost_px < fit.nominal_cost_px)}
+        if not fit.cost_px < fit.nominal_cost_px or fit.shapes[-1] is None:
+            self._fit_record["accepted"] = False
+            return None
+        m = self.model
+        geodesic = self._geodesic  # the heuristic field does not depend on EI or bends
+        self.set_model(Setup(m.scenario, m.anatomy, fit.tools, fit.statics, m.task, m.space))
+        self._geodesic = geodesic
+        self.hub_loss = fit.parameters.hub_loss
+        if self.estimator is not None:
+            self.estimator.statics = fit.statics
+        return fit.shapes
     def _planner(self, statics, space):
         p = self.model.scenario.planner
         common = dict(max_explored=self.max_explored, time_budget_s=self.time_budget_s,
@@ -85,15 +192,31 @@ class Replanner:
                                         initial_rotations_rad=[round(float(t), 12) for t
                                                                in shape.rotations_rad])
             statics = _RootedStatics(statics, shape)
-        planner = self._planner(statics, space)
-        planner.banned |= self.banned
-        result = planner.plan()
+        banned, unsafe, first = set(self.banned), 0, None
+        for attempt in range(ROBUST_REPLANS + 1):
+            planner = self._planner(statics, space)
+            planner.banned |= banned
+            result = planner.plan()
+            bad = self.first_unsafe_move(result.path()) if result.reached else None
+            if first is None and result.reached:
+                first = result
+            if bad is None and result.reached:
+                break
+            if bad is None:  # no robust plan within the budget: the first plan that reached
+                result, bad = (result, None) if first is None else (first, "kept")
+                break
+            unsafe += 1
+            banned.add(bad)
         record = {"time_s": round(time_s, 3), "step": step, "reason": why,
                   "from_segments": list(space.initial_segments),
                   "from_rotation_deg": [round(math.degrees(t), 3)
                                         for t in space.initial_rotations_rad],
                   "reached": result.reached, "explored": result.explored,
-                  "stop_reason": result.stop_reason}
+                  "stop_reason": result.stop_reason, "unsafe_plans": unsafe,
+                  "robust": bool(result.reached and bad is None)}
+        # Past ROBUST_REPLANS the last plan is kept, robust or not (the loop still watches).
+        if self._fit_record is not None:
+            record["tool_fit"], self._fit_record = self._fit_record, None
         try:
             if not result.reached:
                 raise ReplanFailed(f"replan at step {step} ({why}) found no plan from the "
@@ -115,8 +238,11 @@ class Replanner:
     def _schedule(self, path, commanded: np.ndarray) -> Schedule:
         seg = self.model.statics.l
         v0 = configuration_m_rad(path[0].segments, path[0].rotations_rad, seg)
-        rows = [commanded + (configuration_m_rad(node.segments, node.rotations_rad, seg) - v0)
-                for node in path]
+        # A hub that loses a fraction of each turn needs that much more commanded.
+        gain = np.ones_like(v0)
+        gain[1::2] = 1.0 / (1.0 - self.hub_loss)
+        rows = [commanded + gain * (configuration_m_rad(node.segments, node.rotations_rad, seg)
+                                    - v0) for node in path]
         rows = np.array(rows)
         rows[0] = commanded
         segments = np.round(rows[:, 0::2] / seg).astype(int)
@@ -140,38 +266,81 @@ class Replanner:
     def __call__(self, request: ReplanRequest) -> Schedule:
         estimate = request.estimate
         shape = getattr(estimate, "shape", None)
-        if shape is None or not self.in_avoid(estimate):
+        entered = shape is not None and self.in_avoid(estimate)
+        fitted = self.fit_tools(request.configuration_m_rad, entered)
+        if not entered:
+            if fitted is not None:
+                shape = fitted[-1]
             return self.plan_from(shape, request.configuration_m_rad, request.reason,
                                   request.time_s, request.step)
-        # The tools are seen in an avoid region: no plan may start there. Retract, one whole
-        # step, to the last configuration estimated outside every avoid region, and plan on
-        # from the shape estimated there.
-        safe = [e for _, _, e in self.estimates if e.found and not e.model_mismatch
-                and not self.in_avoid(e)]
+        # The tools are seen in an avoid region: no plan may start there. Retract, retracing
+        # the commands sent, to a configuration estimated outside every avoid region, and plan
+        # on from the shape there: the last such first, then farther back (RETREATS, each with
+        # a share of the budget), as a clinician pulls back before a new approach.
+        safe = [i for i, (_, _, e) in enumerate(self.estimates) if e.found
+                and not e.model_mismatch and not self.in_avoid(e)]
         if not safe:
             raise ReplanFailed(f"the tools are in an avoid region at step {request.step} and "
                                f"no earlier estimate was outside one; the run stops here.")
-        back = safe[-1]
         self.retractions += 1
         if self.retractions > MAX_RETRACTIONS:
             raise ReplanFailed(f"the tools were seen in an avoid region for the "
                                f"{self.retractions}th time at step {request.step}: the model "
                                f"keeps predicting moves the real tools do not make; the run "
                                f"stops here, its log kept.")
+        candidates = sorted({safe[max(0, len(safe) - k)] for k in RETREATS}, reverse=True)
+        budget = max(1, self.max_explored // len(candidates))
+        for n, index in enumerate(candidates):
+            try:
+                return self._retract_and_plan(request, index, fitted, budget)
+            except ReplanFailed:
+                if n == len(candidates) - 1:
+                    raise
+        raise AssertionError("unreachable")
+
+    def _retract_and_plan(self, request, index: int, fitted, budget: int) -> Schedule:
+        back = self.estimates[index][2]
+        last = len(self.estimates) - 1
+        retrace = [np.asarray(self.estimates[i][2].commanded_m_rad, float)
+                   for i in range(last - 1, index, -1)]
+        back_shape, tips = back.shape, [np.asarray(self.estimates[i][2].tip_W)
+                                        for i in range(last - 1, index, -1)]
+        if fitted is not None:
+            # The fitted tools pulled back from where they are now: a retraction out of a
+            # branch need not leave them where they were on the way in.
+            previous, tips = fitted[-1], []
+            for row in retrace + [np.asarray(back.commanded_m_rad, float)]:
+                segments, commanded = segments_and_rotations(row, self.model.statics.l)
+                previous = self.model.statics.move(previous, segments, list(
+                    self.tool_estimator.turned(commanded, self.hub_loss)))
+                if not previous.success:
+                    break
+                tips.append(previous.p_tip_W)
+            if previous.success:
+                back_shape, tips = previous, tips[:-1]
+            else:
+                tips = [np.asarray(self.estimates[i][2].tip_W) for i in range(last - 1, index, -1)]
         # The move that took the real tools in is banned from the retracted configuration:
         # the model predicted it safe, the images showed otherwise.
         change = np.asarray(request.configuration_m_rad) - back.commanded_m_rad
         seg = self.model.statics.l
-        bad = (tuple(int(m + round(d / seg)) for m, d in zip(back.segments, change[0::2])),
-               tuple(round(float(t + d), 12) for t, d in zip(back.rotations_rad, change[1::2])))
-        root = (tuple(back.segments), tuple(round(float(t), 12) for t in back.rotations_rad))
+        turn = (1.0 - self.hub_loss) * change[1::2]
+        bad = (tuple(int(m + round(d / seg)) for m, d in zip(back_shape.segments, change[0::2])),
+               tuple(round(float(t + d), 12) for t, d in zip(back_shape.rotations_rad, turn)))
+        root = (tuple(back_shape.segments),
+                tuple(round(float(t), 12) for t in back_shape.rotations_rad))
         self.banned.add((root, bad))
-        onward = self.plan_from(back.shape, back.commanded_m_rad,
-                                f"{request.reason}; retracted to the last estimate outside "
-                                f"the avoid regions", request.time_s, request.step)
+        saved, self.max_explored = self.max_explored, budget
+        try:
+            onward = self.plan_from(back_shape, back.commanded_m_rad,
+                                    f"{request.reason}; retracted {len(retrace) + 1} step(s) to "
+                                    f"an estimate outside the avoid regions", request.time_s,
+                                    request.step)
+        finally:
+            self.max_explored = saved
         self.log[-1]["retracted_to_mm_deg"] = {
             "insertion_mm": [round(float(d) / MM, 3) for d in back.commanded_m_rad[0::2]],
             "rotation_deg": [round(math.degrees(t), 3) for t in back.commanded_m_rad[1::2]]}
-        rows = np.vstack([request.configuration_m_rad, onward.configurations_m_rad])
-        tips = np.vstack([request.tip_estimate_W_m, onward.tips_W_m])
+        rows = np.vstack([request.configuration_m_rad, *retrace, onward.configurations_m_rad])
+        tips = np.vstack([request.tip_estimate_W_m, *tips, onward.tips_W_m])
         return Schedule(rows, tips)

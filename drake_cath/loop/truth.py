@@ -11,6 +11,7 @@ import math
 
 from drake_cath.core.errors import ConfigError, DrakeCathError
 from drake_cath.core.units import MM
+from drake_cath.imaging.toolfit import adjusted_tools
 from drake_cath.planning.scenario import build_statics
 from drake_cath.planning.setup import Setup, ThroughSetup
 from drake_cath.systems.hub_loss import turned_rotations
@@ -57,19 +58,8 @@ class TruthSpec:
 
 
 def truth_tools(tools, ei_scale: float, bend_deg: float) -> list:
-    """The tools as they really are: EI scaled (body and sections), pre-bends changed."""
-    out = []
-    for tool in tools:
-        body = tool.body_bending_stiffness() / MM**2  # N·mm²
-        sections = [dataclasses.replace(
-            s, bend_angle_deg=s.bend_angle_deg + (bend_deg if s.bend_angle_deg else 0.0),
-            bending_stiffness_Nmm2=None if s.bending_stiffness_Nmm2 is None
-            else s.bending_stiffness_Nmm2 * ei_scale) for s in tool.tip_sections]
-        torsion = None if tool.torsional_stiffness_Nmm2 is None \
-            else tool.torsional_stiffness_Nmm2 * ei_scale
-        out.append(dataclasses.replace(tool, bending_stiffness_Nmm2=body * ei_scale,
-                                       torsional_stiffness_Nmm2=torsion, tip_sections=sections))
-    return out
+    """The tools as they really are: every EI scaled (body and sections), pre-bends changed."""
+    return adjusted_tools(tools, [ei_scale] * len(tools), [bend_deg] * len(tools))
 
 
 @dataclasses.dataclass
