@@ -15,9 +15,11 @@ from drake_cath.imaging.carm import CArm, CArmSpec
 from drake_cath.imaging.estimator import Estimate, WireEstimator
 from drake_cath.imaging.register import LumenRegistration
 from drake_cath.imaging.segment import find_wire
+from drake_cath.imaging.toolfit import SeenFrame, ToolEstimator
 from drake_cath.loop.truth import TruthSpec, make_truth_world
-from drake_cath.planning.scenario import load_scenario
+from drake_cath.planning.scenario import build_statics, load_scenario
 from drake_cath.planning.setup import make_setup
+from drake_cath.systems.hub_loss import turned_rotations
 from drake_cath.systems.plan_source import PlanSource, Schedule
 
 DEFAULT = "models/scenarios/lcca_default.yaml"
@@ -165,3 +167,75 @@ def test_truth_option_errors_are_one_line():
                      ("ei_scale=0", "positive"), ("hub_loss=1", "fraction")):
         with pytest.raises(ConfigError, match=why):
             TruthSpec.parse(bad)
+
+
+def _frames_of(truth, carm, renderer, commands, seed):
+    """The truth tools moved through `commands` ((segments, commanded rotations)), a live
+    frame of each: the tool fit's history."""
+    l = truth.statics.l
+    base = carm.project(truth.statics.p_WB)[0][0]
+    rng = np.random.default_rng(seed)
+    history, shape = [], None
+    for segments, rotations in commands:
+        shape = truth.statics.move(shape, segments, truth.actual_rotations(rotations, [0, 0]))
+        tubes = render.tubes_for_tools(truth.setup.tools, shape.p_W, segments,
+                                       renderer.attenuation)
+        seen = find_wire(renderer.live_log_attenuation(tubes, rng), base)
+        v = np.ravel([[m * l, t] for m, t in zip(segments, rotations)])
+        history.append(SeenFrame(v, [seen] if seen.found else None))
+    return history, shape
+
+
+def test_tool_fit_finds_the_bend_and_the_hub_loss(world):
+    """The truth wire is 5° less bent and the hub loses half of each turn: fitted to ten
+    frames, the tools' parameters come near the truth's, and the fitted tools' tip at the last
+    frame is nearer the truth than the nominal tools' (measured: bend -5.9°, loss 0.38, tip
+    0.71 mm against 3.15 mm)."""
+    setup, truth, carm, renderer = world
+    commands = [([m, m], [0.0, 0.0]) for m in range(10, 38, 4)] + \
+        [([40, 34], [math.radians(d), 0.0]) for d in (0, 60, 120)]
+    history, true_shape = _frames_of(truth, carm, renderer, commands, 5)
+    model = setup.moved(truth.frame.X_AAp(3.0, -2.0, 4.0))
+    fitter = ToolEstimator(setup.tools,
+                           lambda tools: build_statics(setup.scenario, model.anatomy, tools),
+                           lambda c, loss: turned_rotations(c, [0.0, 0.0], loss), [carm], [0, 1])
+    fit = fitter.fit(history)
+    wire_bend = fit.parameters.bend_deg[0]
+    assert abs(wire_bend - (-5.0)) < 1.5, fit.record()
+    assert 0.2 < fit.parameters.hub_loss < 0.8, fit.record()
+    assert fit.cost_px < fit.nominal_cost_px
+    nominal_tip = fitter.replay(model.statics, history, 0.0)[-1].p_tip_W
+    fitted_error = np.linalg.norm(fit.shapes[-1].p_tip_W - true_shape.p_tip_W)
+    assert fitted_error < 0.5 * np.linalg.norm(nominal_tip - true_shape.p_tip_W), fitted_error
+    # Two frames are too few to tell: no fit.
+    assert fitter.fit(history[:2]) is None
+
+
+def test_biplane_sees_the_depth_a_single_plane_does_not(world):
+    """The hub lost half of a -90° turn of the wire: the A/P view alone leaves the tip 0.61 mm
+    off along the beam (rotation -56°, true -45°); with a lateral view beside it, 0.01 mm."""
+    setup, _, ap, _ = world
+    truth = make_truth_world(setup, TruthSpec(a_mm=3.0, b_mm=-2.0, alpha_deg=4.0, hub_loss=0.5))
+    model = setup.moved(truth.frame.X_AAp(3.0, -2.0, 4.0))
+    lateral = CArm.for_anatomy(CArmSpec(lao_deg=90.0), setup.anatomy)
+    segments, commanded = [40, 28], [math.radians(-90.0), 0.0]
+    actual = truth.actual_rotations(commanded, [0.0, 0.0])
+    true_shape = truth.statics.move(truth.statics.move(None, segments, [0, 0]), segments, actual)
+    frames = []
+    for k, carm in enumerate((ap, lateral)):
+        r = render.Renderer(carm)
+        tubes = render.tubes_for_tools(truth.setup.tools, true_shape.p_W, segments, r.attenuation)
+        frames.append(r.live_log_attenuation(tubes, np.random.default_rng(10 + k)))
+    l = setup.statics.l
+    start = model.statics.move(None, segments, [0, 0])
+    previous = Estimate(True, segments=segments, rotations_rad=[0.0, 0.0],
+                        commanded_m_rad=np.array([segments[0] * l, 0, segments[1] * l, 0]),
+                        shape=start)
+    v = np.array([segments[0] * l, commanded[0], segments[1] * l, commanded[1]])
+    single = WireEstimator(ap, model.statics, [0, 1]).estimate(frames[0], v, previous)
+    both = WireEstimator([ap, lateral], model.statics, [0, 1]).estimate(frames, v, previous)
+    depth_error = {name: abs((e.tip_W - true_shape.p_tip_W) @ ap.d)
+                   for name, e in (("single", single), ("biplane", both))}
+    assert depth_error["single"] > 0.3e-3, depth_error
+    assert depth_error["biplane"] < 0.5 * depth_error["single"], depth_error
+    assert abs(both.rotations_rad[0] - actual[0]) < abs(single.rotations_rad[0] - actual[0])

@@ -5,7 +5,9 @@ standing for its volume: lumen_samples). A candidate pose moves them rigidly, an
 projection, splatted and blurred, is the path-length image (a digitally reconstructed
 radiograph) the C-arm would see. The pose maximises its normalised cross-correlation with the
 frame's path length (log attenuation / μ of the contrast), coarse to fine (scipy Powell).
-The pose is a few parameters (the study's a, b, α) mapped to X_AAp by the caller.
+The pose is a few parameters (the study's a, b, α) mapped to X_AAp by the caller. With two
+C-arms (biplane) the samples, 3D points, serve both views, and the similarity is the mean of
+the two views' correlations.
 """
 
 import dataclasses
@@ -42,38 +44,42 @@ class Registration:
 class LumenRegistration:
     """Registers the nominal anatomy's lumen to contrast frames of one C-arm."""
 
-    def __init__(self, carm: CArm, anatomy, pose_of: Callable[[Sequence[float]], RigidTransform],
+    def __init__(self, carm, anatomy, pose_of: Callable[[Sequence[float]], RigidTransform],
                  levels: Sequence[int] = (8, 4), sample_step_m: float = 1e-3):
-        self.carm = carm
+        """`carm`: one C-arm, or a list of them (biplane)."""
+        self.carms = [carm] if isinstance(carm, CArm) else list(carm)
+        self.carm = self.carms[0]
         self.pose_of = pose_of
         self.levels = list(levels)
         # The samples cover more than the detector sees: a moved anatomy brings vessels from
         # outside the nominal field of view into it.
-        sampler = self._level_carm(min(self.levels), SAMPLED_FIELD)
+        sampler = self._level_carm(self.carm, min(self.levels), SAMPLED_FIELD)
         X_WA = anatomy.X_WA
         mesh = anatomy.mesh_A
         vertices_W = X_WA.multiply(mesh.vertices.T).T
         points_W, self.weights = lumen_samples(sampler, vertices_W, mesh.faces, sample_step_m)
         self.points_A = X_WA.inverse().multiply(points_W.T).T
         self.X_WA = X_WA
-        self._carms = {f: self._level_carm(f) for f in self.levels}
+        self._carms = {(v, f): self._level_carm(c, f) for v, c in enumerate(self.carms)
+                       for f in self.levels}
 
-    def _level_carm(self, factor: int, field: float = 1.0) -> CArm:
+    @staticmethod
+    def _level_carm(base: CArm, factor: int, field: float = 1.0) -> CArm:
         """The C-arm binned by `factor`, its detector `field` times as wide (same pitch)."""
-        cols = int(round(self.carm.cols * field / factor))
-        rows = int(round(self.carm.rows * field / factor))
-        spec = dataclasses.replace(self.carm.spec, pixels=[cols, rows], detector_mm=[
-            d * field for d in self.carm.spec.detector_mm])
+        cols = int(round(base.cols * field / factor))
+        rows = int(round(base.rows * field / factor))
+        spec = dataclasses.replace(base.spec, pixels=[cols, rows], detector_mm=[
+            d * field for d in base.spec.detector_mm])
         carm = CArm.__new__(CArm)
-        carm.__dict__.update(self.carm.__dict__)
+        carm.__dict__.update(base.__dict__)
         carm.spec = spec
         carm.cols, carm.rows = cols, rows
-        carm.pitch = self.carm.pitch * factor
+        carm.pitch = base.pitch * factor
         return carm
 
-    def drr(self, params, factor: int) -> np.ndarray:
+    def drr(self, params, factor: int, view: int = 0) -> np.ndarray:
         """The path length (m) the C-arm at that binning would see for the pose `params`."""
-        carm = self._carms[factor]
+        carm = self._carms[(view, factor)]
         X_WAp = self.X_WA @ self.pose_of(params)
         uv, depth = carm.project(X_WAp.multiply(self.points_A.T).T)
         col, row = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
@@ -87,16 +93,20 @@ class LumenRegistration:
         binned = downscale_local_mean(path_length_m, (factor, factor))
         return ndimage.gaussian_filter(binned, BLUR_PX)
 
-    def register(self, path_length_m: np.ndarray, start=(0.0, 0.0, 0.0)) -> Registration:
-        """The pose whose DRR best matches the frame; refuses one below MIN_SIMILARITY."""
+    def register(self, path_length_m, start=(0.0, 0.0, 0.0)) -> Registration:
+        """The pose whose DRR best matches the frame (a list of one per C-arm: biplane);
+        refuses one below MIN_SIMILARITY."""
         started = time.perf_counter()
+        frames = [path_length_m] if isinstance(path_length_m, np.ndarray) else \
+            list(path_length_m)
         x = np.asarray(start, float)
         evaluations, similarity = 0, -1.0
         for factor in sorted(self.levels, reverse=True):
-            target = _normalised(self.observed(path_length_m, factor))
+            targets = [_normalised(self.observed(f, factor)) for f in frames]
 
-            def cost(p, factor=factor, target=target):
-                return -float(np.sum(_normalised(self.drr(p, factor)) * target))
+            def cost(p, factor=factor, targets=targets):
+                return -float(np.mean([np.sum(_normalised(self.drr(p, factor, v)) * t)
+                                       for v, t in enumerate(targets)]))
 
             coarse = factor == max(self.levels) and len(self.levels) > 1
             found = optimize.minimize(cost, x, method="Powell",
