@@ -88,6 +88,7 @@ class ToolFit:
     statics: object
     cost_px: float  # mean image cost of the fitted tools over the frames
     nominal_cost_px: float  # the same for the nominal tools
+    start_cost_px: float  # the same for the parameters the search started from
     frames: int
     evaluations: int
     seconds: float
@@ -95,7 +96,8 @@ class ToolFit:
 
     def record(self) -> dict:
         return {**self.parameters.record(), "cost_px": round(self.cost_px, 3),
-                "nominal_cost_px": round(self.nominal_cost_px, 3), "frames": self.frames,
+                "nominal_cost_px": round(self.nominal_cost_px, 3),
+                "start_cost_px": round(self.start_cost_px, 3), "frames": self.frames,
                 "evaluations": self.evaluations, "seconds": round(self.seconds, 2)}
 
 
@@ -153,8 +155,10 @@ class ToolEstimator:
                  for shape, frame in zip(shapes, history) if frame.observations]
         return float(np.mean(costs)) if costs else math.inf
 
-    def fit(self, history: Sequence[SeenFrame]) -> Optional[ToolFit]:
-        """The tools that best explain the frames (None: too few frames to tell)."""
+    def fit(self, history: Sequence[SeenFrame],
+            start: Optional[ToolParameters] = None) -> Optional[ToolFit]:
+        """The tools that best explain the frames (None: too few frames to tell), searched
+        from `start` (default: the last fit's)."""
         started = time.perf_counter()
         frames = sum(1 for f in history if f.observations)
         if frames < MIN_FRAMES:
@@ -180,12 +184,13 @@ class ToolEstimator:
 
         nominal_x = self._pack(ToolParameters.nominal(len(self.tools)), with_hub)
         nominal_cost = evaluate(nominal_x)[0]
-        start = self._pack(self.last, with_hub)
+        start = self._pack(start or self.last, with_hub)
         bounds = [(-LOG_EI_BOUND / LOG_EI_PRIOR, LOG_EI_BOUND / LOG_EI_PRIOR)] * \
             len(self.stiffness) + [(-BEND_BOUND_DEG / BEND_PRIOR_DEG,
                                     BEND_BOUND_DEG / BEND_PRIOR_DEG)] * len(self.bent) + \
             ([(0.0, HUB_LOSS_BOUND / HUB_LOSS_PRIOR)] if with_hub else [])
         start = np.clip(start, [b[0] for b in bounds], [b[1] for b in bounds])
+        start_shapes = evaluate(start)[1]
         if len(start):
             optimize.minimize(cost, start, method="Powell", bounds=bounds,
                               options={"xtol": 0.05, "ftol": 1e-3, "maxfev": MAX_EVALUATIONS})
@@ -193,7 +198,8 @@ class ToolEstimator:
         value, shapes, statics, p = best
         self.last = p
         return ToolFit(p, adjusted_tools(self.tools, p.ei_scale, p.bend_deg), statics,
-                       self.image_cost_px(shapes, history), nominal_cost, frames, len(cache),
+                       self.image_cost_px(shapes, history), nominal_cost,
+                       self.image_cost_px(start_shapes, history), frames, len(cache),
                        time.perf_counter() - started, shapes)
 
 

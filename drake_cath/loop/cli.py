@@ -29,6 +29,8 @@ def register(subparsers):
     p.add_argument("--lao-deg", type=float, default=0.0)
     p.add_argument("--cranial-deg", type=float, default=0.0)
     p.add_argument("--seed", type=int, default=0, help="the detector noise's seed")
+    p.add_argument("--refit-every", type=int, default=0, metavar="N",
+                   help="also fit the tools' parameters every N frames and replan with them")
     p.add_argument("--no-viz", action="store_true", help="skip replay.html and the gif")
     p.add_argument("--out", required=True)
     p.set_defaults(func=main)
@@ -49,7 +51,7 @@ def main(args: argparse.Namespace) -> int:
         nominal_plan = outcome.plan
     truth = make_truth_world(nominal, truth_spec)
     options = RunOptions(closed_loop=args.closed_loop, replan_threshold_mm=args.threshold_mm,
-                         seed=args.seed)
+                         seed=args.seed, refit_every=args.refit_every)
     options.carm.lao_deg, options.carm.cranial_deg = args.lao_deg, args.cranial_deg
     record = run(nominal, nominal_plan, truth, options)
     out = Path(args.out)

@@ -58,6 +58,9 @@ class RunOptions:
     replan_time_budget_s: Optional[float] = 60.0
     # Fit the tools' parameters (bends, relative EI, hub loss) to the frames before a replan.
     fit_tools: bool = True
+    # Also fit them every this many frames between steps, and replan when the model takes
+    # new tools (0: only when the model is seen wrong; loop.replan.Replanner.refit).
+    refit_every: int = 0
     # Check each replan's moves in the worlds within the registration's uncertainty (off: in
     # the cases measured it found no robust plan and only added replans; docs/results.md).
     robust_replans: bool = False
@@ -234,6 +237,10 @@ def run(nominal: Setup, plan: Plan, truth: TruthWorld, options: RunOptions) -> R
                 if k + 1 >= max_steps:
                     stop = f"stopped after {max_steps} steps (replans kept changing the plan)"
                     break
+                if options.closed_loop and options.fit_tools and options.refit_every > 0:
+                    refitted = replanner.refit(current, k, k * T, options.refit_every)
+                    if refitted is not None:
+                        source.set_schedule(source_context, refitted)
                 k += 1
         except ReplanFailed as e:
             stop = str(e)

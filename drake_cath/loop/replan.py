@@ -23,7 +23,7 @@ import numpy as np
 from drake_cath.core.configuration import configuration_m_rad, segments_and_rotations
 from drake_cath.core.errors import PlanningError
 from drake_cath.core.units import MM
-from drake_cath.imaging.toolfit import SeenFrame, ToolEstimator
+from drake_cath.imaging.toolfit import SeenFrame, ToolEstimator, ToolParameters
 from drake_cath.planning.guided import GuidedSearch, build_geodesic
 from drake_cath.planning.rrt import PaperRRT
 from drake_cath.planning.scenario import build_statics
@@ -56,6 +56,13 @@ def uncertainty_offsets(spread=REGISTRATION_UNCERTAINTY) -> list:
 # Retractions out of an avoid region before the run stops: each one means the model predicted
 # a safe move that the real tools did not take, and the next plan comes from the same model.
 MAX_RETRACTIONS = 3
+# Between steps (RunOptions.refit_every) the tools are fitted every REFIT_EVERY frames; the
+# model (at every fit) takes the fitted tools
+# when they explain the frames better by REFIT_MARGIN_PX on average (about the image cost of
+# the right tools over the segmentation's noise, 1.4-1.6 px measured, so a pixel is a change
+# the frames show, not noise).
+REFIT_EVERY = 4
+REFIT_MARGIN_PX = 1.0
 # How many safe frames back a retraction goes: the last, then farther (each a share of the
 # planner's budget).
 RETREATS = (1, 4, 8)
@@ -95,6 +102,8 @@ class Replanner:
         self.hub_loss = 0.0  # the fitted hub loss: commanded turns are scaled up for it
         self._fit_record = None
         self._fitted_frames = 0  # the frames logged at the last fit
+        self.tool_parameters = None  # the model's tools' parameters (None: nominal)
+        self.fits: list = []  # the fits not taken (each taken one is in its replan's record)
         self.uncertain_models: list = []  # the registered world moved within its uncertainty
         p = model.scenario.planner
         self.max_explored = max_explored or p.max_explored
@@ -139,38 +148,64 @@ class Replanner:
                 lambda commanded, loss: turned_rotations(commanded, initial, loss),
                 estimator.carms, estimator.rotated)
 
-    def fit_tools(self, configuration_m_rad, entered: bool = False):
-        """Fits the tools to the frames so far; when they explain the frames better, the model
-        takes them. Returns the fitted tools' shape at each logged frame (None: no change).
-        A fit is made only when the model was seen wrong since the last one: the tools in an
-        avoid region it predicted safe (`entered`), or a frame whose far end it cannot reach
-        (Estimate.model_mismatch)."""
+    def fit_tools(self, configuration_m_rad, entered: bool = False, every: int = 0):
+        """Fits the tools to the frames so far; when they explain the frames better than the
+        model's by REFIT_MARGIN_PX, the model takes them. Returns the fitted tools' shape at
+        each logged frame (None: no change). A fit is made when the model was seen wrong since
+        the last one (the tools in an avoid region it predicted safe, `entered`, or a frame
+        whose far end it cannot reach, Estimate.model_mismatch), or `every` frames."""
         self._fit_record = None
         if self.tool_estimator is None:
             return None
         recent = [e for _, _, e in self.estimates[self._fitted_frames:]]
-        if not entered and not any(e.model_mismatch for e in recent):
+        due = every > 0 and len(recent) >= every
+        if not entered and not due and not any(e.model_mismatch for e in recent):
             return None
         self._fitted_frames = len(self.estimates)
         history = [SeenFrame(np.asarray(e.commanded_m_rad, float),
                              e.observations if e.found else None) for _, _, e in self.estimates]
         if not history or not np.allclose(history[-1].commanded_m_rad, configuration_m_rad):
             history.append(SeenFrame(np.asarray(configuration_m_rad, float)))
-        fit = self.tool_estimator.fit(history)
+        fit = self.tool_estimator.fit(history, self.tool_parameters or ToolParameters.nominal(
+            len(self.model.tools)))
         if fit is None:
             return None
-        self._fit_record = {**fit.record(), "accepted": bool(fit.cost_px < fit.nominal_cost_px)}
-        if not fit.cost_px < fit.nominal_cost_px or fit.shapes[-1] is None:
-            self._fit_record["accepted"] = False
+        accepted = fit.cost_px <= fit.start_cost_px - REFIT_MARGIN_PX and \
+            fit.shapes[-1] is not None
+        self._fit_record = {**fit.record(), "accepted": bool(accepted)}
+        if not accepted:
             return None
         m = self.model
         geodesic = self._geodesic  # the heuristic field does not depend on EI or bends
         self.set_model(Setup(m.scenario, m.anatomy, fit.tools, fit.statics, m.task, m.space))
         self._geodesic = geodesic
+        self.tool_parameters = fit.parameters
         self.hub_loss = fit.parameters.hub_loss
         if self.estimator is not None:
             self.estimator.statics = fit.statics
         return fit.shapes
+
+    def refit(self, schedule: Schedule, step: int, time_s: float,
+              every: int = REFIT_EVERY) -> Schedule | None:
+        """Between steps: fit the tools every `every` frames and, when the model takes
+        new tools, replan from their shape now, before they lead the tools astray. The new
+        schedule (the steps so far, then the replan's), or None: no change (a replan that
+        finds nothing keeps the current plan, logged)."""
+        configuration = schedule.configurations_m_rad[step]
+        fitted = self.fit_tools(configuration, every=every)
+        if fitted is None:
+            if self._fit_record is not None:
+                self.fits.append({"step": step, **self._fit_record})
+            return None
+        try:
+            new = self.plan_from(fitted[-1], configuration, "the fitted tools are not the "
+                                 "model's", time_s, step)
+        except ReplanFailed:
+            return None
+        rows = np.vstack([schedule.configurations_m_rad[:step + 1], new.configurations_m_rad[1:]])
+        tips = np.vstack([schedule.tips_W_m[:step + 1], new.tips_W_m[1:]])
+        return Schedule(rows, tips, schedule.replans + 1, schedule.holds)
+
     def _planner(self, statics, space):
         p = self.model.scenario.planner
         common = dict(max_explored=self.max_explored, time_budget_s=self.time_budget_s,

@@ -45,7 +45,10 @@ def ranges(rows, tool: str, value: float, mode: str) -> dict:
                       key=lambda r: r[axis])
         values = [r[axis] for r in line]
         zero = next((i for i, v in enumerate(values) if abs(v) < 1e-9), None)
-        if zero is None or not line[zero]["success"]:
+        if zero is None:
+            out[axis] = "not run"
+            continue
+        if not line[zero]["success"]:
             out[axis] = None
             continue
         lo = hi = zero
@@ -60,6 +63,8 @@ def ranges(rows, tool: str, value: float, mode: str) -> dict:
 def _text(r) -> str:
     if r is None:
         return "none"
+    if isinstance(r, str):
+        return r
     lo, hi, open_lo, open_hi = r
     return f"[{'≤' if open_lo else ''}{lo:+g}, {'≥' if open_hi else ''}{hi:+g}]"
 
