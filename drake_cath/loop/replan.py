@@ -355,6 +355,10 @@ class Replanner:
                 back_shape, tips = previous, tips[:-1]
             else:
                 tips = [np.asarray(self.estimates[i][2].tip_W) for i in range(last - 1, index, -1)]
+        if self.model.task.entered_avoid(back_shape.p_W[: max(back_shape.segments) + 1]):
+            # Pulled back this far the model's tools are still in the branch: farther back.
+            raise ReplanFailed(f"retracted {len(retrace) + 1} step(s) at step {request.step}, "
+                               f"the tools are still in an avoid region; the run stops here.")
         # The move that took the real tools in is banned from the retracted configuration:
         # the model predicted it safe, the images showed otherwise.
         change = np.asarray(request.configuration_m_rad) - back.commanded_m_rad
