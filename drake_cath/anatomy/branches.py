@@ -100,6 +100,14 @@ class BranchMap:
         _, k = self._tree.query(np.atleast_2d(p_mm))
         return self.sample_branch[k], self.sample_depth_mm[k]
 
+    def ostium_depth_mm(self, name: str) -> float:
+        """How far along its parent a branch leaves it: the parent's depth (mm) at the parent's
+        centreline sample nearest the branch's ostium (its centreline's first point)."""
+        parent = self._index[self.line(name).parent]
+        mine = self.sample_branch == parent
+        gap = np.linalg.norm(self.samples_mm[mine] - self.line(name).points_mm[0], axis=1)
+        return float(self.sample_depth_mm[mine][int(np.argmin(gap))])
+
     def path_length_mm(self, p_mm, name: str, depth_mm: float) -> float:
         """Along the centrelines from the point p (mm, on the root vessel) to `name` at
         `depth_mm` past its ostium: down the root to the way's first branch, then from each

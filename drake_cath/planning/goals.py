@@ -11,6 +11,12 @@ to avoid. The point goal (‖p_tip − q‖ < ε) and avoid spheres of the paper
 - A branch avoid region is entered when any node of any tool is in that branch deeper than
   `beyond_mm`.
 
+The route into a branch that leaves another branch partway (the bovine arch's LCCA off the BCA
+trunk) turns off that branch at the child's ostium: `BranchGoal.way_exits` holds, for each branch
+on the way except the root, the depth at which the next branch on the way leaves it. The guided
+heuristic treats a way branch past its exit as a dead end (planning.guided.build_geodesic); the
+tools may still go there.
+
 Checked before planning (`resolve_branch_goal`): the branch exists, the depth interval lies
 within the branch, and no avoid branch is the target's own parent (every route into the
 target passes through it).
@@ -54,9 +60,23 @@ class BranchGoal:
     index: int  # into the anatomy's BranchMap lines
     depth_m: tuple[float, float]  # (lo, hi); hi may be inf
     samples_W: np.ndarray  # the goal interval's centreline samples, world frame (m)
+    # (branch index, depth m) for each branch on the way but the root: where the next branch
+    # on the way leaves it. The root has none: the tools enter it from the start, not from
+    # its first centreline point, so its depth does not run along the route.
+    way_exits: tuple = ()
 
     def __post_init__(self):
         self._tree = cKDTree(self.samples_W)
+
+    def past_way_exits(self, ids: np.ndarray, depth_m: np.ndarray) -> np.ndarray:
+        """(n,) True where a labelled point is in a way branch deeper than its exit."""
+        past = np.zeros(len(ids), bool)
+        for index, exit_m in self.way_exits:
+            past |= (ids == index) & (depth_m > exit_m)
+        return past
+
+    def way_exits_record(self, names: list[str]) -> list:
+        return [[names[index], round(exit_m / MM, 4)] for index, exit_m in self.way_exits]
 
     def distance_m(self, p_W: np.ndarray) -> float:
         """Straight-line distance to the goal interval's centreline."""
@@ -110,7 +130,12 @@ def resolve_branch_goal(anatomy, spec: BranchGoalSpec) -> BranchGoal:
                             f"({length:.1f} mm); choose a depth below it.")
     samples_A = branches.region_samples(spec.branch, (lo, min(hi, length))) * MM
     samples_W = samples_A @ anatomy.X_WAp.rotation().matrix().T + anatomy.X_WAp.translation()
-    return BranchGoal(spec.branch, branches.index(spec.branch), (lo * MM, hi * MM), samples_W)
+    way = [spec.branch] + branches.ancestors(spec.branch)  # target ... root
+    exits = tuple((branches.index(parent), branches.ostium_depth_mm(child) * MM)
+                  for child, parent in zip(way[:-1], way[1:])
+                  if branches.line(parent).parent is not None)
+    return BranchGoal(spec.branch, branches.index(spec.branch), (lo * MM, hi * MM), samples_W,
+                      exits)
 
 
 def resolve_branch_avoid(anatomy, specs: list[BranchAvoidSpec],

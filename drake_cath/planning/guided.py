@@ -18,6 +18,12 @@ same, guided by the in-lumen geodesic distance g, which the anatomy alone define
   its lead counts against it. Without that, every move of a stray catheter ties with the
   wire's g and the search sweeps them all: on the default arch ~110 configurations at the
   LSA. With one tool h = g(tip).
+- The field's dead ends are the avoid branches and, for a branch goal, each branch of the way
+  past the ostium where the route turns off it (BranchGoal.way_exits). A point's shortest path
+  cuts over a fork's crotch, which tools whose bodies follow their tips do not: in the bovine
+  arch, where the LCCA leaves the BCA trunk 7 mm up at 50° to it, g fell along the trunk to a
+  minimum 15.5 mm up, at the crotch, and every tree of the shelf spent its 1500 solves there
+  (docs/results.md). An anatomy whose targets leave the root vessel has no such exit.
 - Primitives, tried lazily one solve at a time in the order a clinician would: advance the
   actuated tools together (a leading catheter keeps its lead), advance each alone
   (innermost first), rotate the leading pre-bent tool by ±Δθ (first the way that swings
@@ -287,14 +293,20 @@ def build_geodesic(task, anatomy, statics, space) -> GeodesicField:
     clearance = statics.tools[0].radius_m
     key = f"{anatomy.sha256}:{np.round(anatomy.X_WAp.GetAsMatrix4(), 9).tolist()}"
     regions = {}
-    if task.branch_goal is not None:
+    goal = task.branch_goal
+    exits = goal.way_exits if goal is not None else ()
+    if goal is not None:
         regions["goal_region"] = task.in_goal_region
     if task.avoid_branches:
         regions["blocked"] = task.in_avoid_branches
+    if exits:
+        regions["blocked"] = task.off_route
     if regions:
-        regions["region_key"] = json.dumps(
-            [task.branch_goal.record() if task.branch_goal is not None else None,
-             [a.record() for a in task.avoid_branches]])
+        key = [goal.record() if goal is not None else None,
+               [a.record() for a in task.avoid_branches]]
+        if exits:  # fields without exits keep their cache keys
+            key.append(goal.way_exits_record(task.branch_names))
+        regions["region_key"] = json.dumps(key)
     return GeodesicField.build(task.exact_signed_distance, task.p_W_target, statics.p_WB, reach,
                                clearance, anatomy.mesh_W.bounds, task.avoid, cache_key=key,
                                **regions)

@@ -123,6 +123,18 @@ class Task:
             inside |= (ids == region.index) & (depth > region.beyond_m)
         return inside
 
+    def off_route(self, p_W: np.ndarray) -> np.ndarray:
+        """(n,) True where a point is in an avoid branch past beyond_m, or in a branch of the
+        goal's way past where the route turns off it (BranchGoal.way_exits): the guided
+        heuristic's dead ends."""
+        ids, depth = self.branch_of(p_W)
+        off = np.zeros(len(p_W), bool)
+        for region in self.avoid_branches:
+            off |= (ids == region.index) & (depth > region.beyond_m)
+        if self.branch_goal is not None:
+            off |= self.branch_goal.past_way_exits(ids, depth)
+        return off
+
     def tip_branch(self, p_tip_W: np.ndarray) -> tuple[str, float]:
         """(branch name, depth m) of the tip (branch form only)."""
         ids, depth = self.branch_of(np.asarray(p_tip_W)[None])
