@@ -103,7 +103,10 @@ class GuidedSearch(Planner):
 
     def heuristic(self, node: Node) -> float:
         def g(p_W):
-            d = float(self.geodesic(p_W[None])[0])
+            # A point past a way exit is off the route even where the field's lookup sees a
+            # free voxel across the wall (by a fork's crotch).
+            d = math.inf if self.task.past_way_exits(p_W[None])[0] else \
+                float(self.geodesic(p_W[None])[0])
             return d if math.isfinite(d) else 1e3 + float(np.linalg.norm(p_W -
                                                                           self.task.p_W_target))
         lead = max(node.segments)

@@ -135,6 +135,13 @@ class Task:
             off |= self.branch_goal.past_way_exits(ids, depth)
         return off
 
+    def past_way_exits(self, p_W: np.ndarray) -> np.ndarray:
+        """(n,) True where a point is in a branch of the goal's way past where the route turns
+        off it (BranchGoal.way_exits); all False without such exits (no labelling then)."""
+        if self.branch_goal is None or not self.branch_goal.way_exits:
+            return np.zeros(len(p_W), bool)
+        return self.branch_goal.past_way_exits(*self.branch_of(p_W))
+
     def tip_branch(self, p_tip_W: np.ndarray) -> tuple[str, float]:
         """(branch name, depth m) of the tip (branch form only)."""
         ids, depth = self.branch_of(np.asarray(p_tip_W)[None])
