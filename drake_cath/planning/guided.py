@@ -19,11 +19,12 @@ same, guided by the in-lumen geodesic distance g, which the anatomy alone define
   wire's g and the search sweeps them all: on the default arch ~110 configurations at the
   LSA. With one tool h = g(tip).
 - The field's dead ends are the avoid branches and, for a branch goal, each branch of the way
-  past the ostium where the route turns off it (BranchGoal.way_exits). A point's shortest path
-  cuts over a fork's crotch, which tools whose bodies follow their tips do not: in the bovine
-  arch, where the LCCA leaves the BCA trunk 7 mm up at 50° to it, g fell along the trunk to a
-  minimum 15.5 mm up, at the crotch, and every tree of the shelf spent its 1500 solves there
-  (docs/results.md). An anatomy whose targets leave the root vessel has no such exit.
+  past the ostium where the route turns off it (BranchGoal.way_exits); a tip there is off the
+  route (g = ∞) even where the field's lookup sees a free voxel across the wall. A point's
+  shortest path cuts over a fork's crotch, which tools whose bodies follow their tips do not:
+  in the bovine arch, where the LCCA leaves the BCA trunk 7 mm up at 50° to it, g fell along
+  the trunk to a minimum 15.5 mm up, by the crotch, and every tree of the shelf spent its 1500
+  solves there (docs/results.md). A target that leaves the root vessel has no such exit.
 - Primitives, tried lazily one solve at a time in the order a clinician would: advance the
   actuated tools together (a leading catheter keeps its lead), advance each alone
   (innermost first), rotate the leading pre-bent tool by ±Δθ (first the way that swings
