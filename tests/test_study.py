@@ -327,3 +327,36 @@ def test_a_widening_keeps_every_range_and_widens_one():
     assert not widens(before, before)
     # wider on b but narrower on a: not kept
     assert not widens(before, {"a_mm": [0.0, 0.0], "b_mm": [-5.0, 5.0], "alpha_deg": None})
+
+
+def test_a_widening_with_nothing_to_plan_against_keeps_the_last_robust_plan(tmp_path, monkeypatch,
+                                                                            capsys):
+    """When a robust plan's own study leaves no samples (every range empty), the next widening
+    cannot plan: the study keeps the robust plan it has instead of failing."""
+    import types
+
+    from drake_cath.core.errors import PlanningError
+    from drake_cath.study import cli as study_cli
+
+    calls = []
+
+    def plan_robust(scenario, spec, plan_path, **kwargs):
+        calls.append(kwargs["nominal_plan"])
+        if len(calls) > 1:
+            raise PlanningError("robust mode has no perturbations to plan against")
+        plan_path.parent.mkdir(parents=True, exist_ok=True)
+        plan_path.write_text("{}")
+        return types.SimpleNamespace(reached=True, plan_path=plan_path,
+                                     summary={"stop_reason": "reached"})
+
+    empty = {"a_mm": None, "b_mm": None, "alpha_deg": None}
+    monkeypatch.setattr(study_cli, "plan_robust", plan_robust)
+    monkeypatch.setattr(study_cli, "study_plan",
+                        lambda *a, **k: {"tolerance_ranges": dict(empty), "rows": []})
+    spec = GridSpec()
+    spec.robust.widenings = 3
+    args = types.SimpleNamespace(plan="nominal.json", scenario="s.yaml", solver=None)
+    document = study_cli.widen_robustly(args, spec, {"rows": []}, tmp_path, {})
+    assert len(calls) == 2 and document["robust_planning"]["widening"] == 1
+    assert (tmp_path / "robust" / "plan.json").is_file()
+    assert "widening 2 stopped" in capsys.readouterr().err

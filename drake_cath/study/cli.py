@@ -38,7 +38,7 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from drake_cath.core.errors import ConfigError
+from drake_cath.core.errors import ConfigError, PlanningError
 from drake_cath.study import execution as study_exec
 from drake_cath.study import report as study_report
 from drake_cath.study.grid import (
@@ -295,9 +295,17 @@ def widen_robustly(args, spec: GridSpec, nominal: dict, out: Path, common: dict)
                 progress.update(bar, completed=explored, total=total,
                                 info=f"explored, best {best_m * 1e3:.2f} mm", refresh=True)
 
-            outcome = plan_robust(args.scenario, spec, work / "plan.json", solver=args.solver,
-                                  nominal_plan=basis_plan, nominal_rows=basis_rows,
-                                  progress=report)
+            try:
+                outcome = plan_robust(args.scenario, spec, work / "plan.json",
+                                      solver=args.solver, nominal_plan=basis_plan,
+                                      nominal_rows=basis_rows, progress=report)
+            except PlanningError as e:
+                if best is None:
+                    raise
+                # e.g. the last plan's study left no samples to widen against
+                print(f"drake-cath study: widening {k + 1} stopped ({e}); keeping robust plan "
+                      f"{k}.", file=sys.stderr)
+                break
         if not outcome.reached:
             print(f"drake-cath study: the robust planner did not reach the goal in every sample "
                   f"({outcome.summary['stop_reason']}); studying its best path anyway.",
