@@ -157,7 +157,7 @@ def run(args, runner: Runner | None = None) -> int:
                               "sha256 differs); resume with the robot file of that run.")
     if program is not None:
         _show_program(program, args)
-    confirm = _confirmer(args.yes)
+    confirm = confirmer(args.yes)
     target = "the SIMULATED boards" if args.simulator else ", ".join(
         f"{n}={p}" for n, p in ports.items())
     if program is not None and not confirm(f"Execute {program.num_steps} plan steps "
@@ -333,7 +333,8 @@ def _show_program(program, args):
           f"{program.duration_s():.0f} s of motion")
 
 
-def _confirmer(yes: bool):
+def confirmer(yes: bool):
+    """Asks on the terminal, or answers yes with `yes` (--yes); no terminal: refused."""
     def confirm(question: str) -> bool:
         if yes:
             print(f"{question} yes (--yes)")

@@ -9,7 +9,9 @@ The System holds no session. The caller binds its open session to a Context
 lifetime stay the caller's and a Context is one run on one session.
 """
 
+import dataclasses
 import math
+import zlib
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -20,7 +22,7 @@ from drake_cath.actuation.gcode import build_program
 from drake_cath.actuation.grbl_codes import PlanRefused
 from drake_cath.actuation.session import GrblSession
 from drake_cath.core.errors import ActuationError
-from drake_cath.core.plan_file import Plan
+from drake_cath.core.plan_file import Plan, PlanStep
 from drake_cath.core.robot import INSERTION, Robot
 from drake_cath.core.units import MM
 
@@ -46,6 +48,7 @@ class StepperDriver(LeafSystem):
         input_ports:
         - configuration_m_rad
         - plan_step
+        - planned_configurations_m_rad (optional)
         output_ports:
         - step_done
         - measured_configuration_m_rad
@@ -60,6 +63,14 @@ class StepperDriver(LeafSystem):
     configuration that is not exactly the plan's configuration at `plan_step` raises
     PlanRefused.
 
+    A plan that changes during the run (a closed loop's replans): connect the optional
+    abstract input `planned_configurations_m_rad`, the whole sequence of plan steps from V(0)
+    (num_steps, width) as the PlanSource plays it. Each new sequence is a new plan on the
+    constructor's plan's tools and segment length; it is checked whole against the robot's
+    limits (build_program) before any of its steps is sent, must start at the same V(0) and
+    pass through the configuration of the last step the boards finished (so its remaining
+    moves start where the boards are), and its change is logged (an `event`).
+
     The caller opens the session (see session.py), binds it with `bind_session(context,
     session)` before the first update, and closes it after the run. On the robot
     (`session.hardware`) the operator puts it at V(0) before each run and says so, with
@@ -72,17 +83,27 @@ class StepperDriver(LeafSystem):
                  confirm: Confirm | None = None, feeds: dict[str, float] | None = None,
                  character_counting: bool = False, period_s: float = 0.05):
         super().__init__()
+        self._plan = plan
+        self._feeds = feeds
         self._program = build_program(plan, robot, feeds=feeds)  # refuses unsafe plans up front
         self._configurations = plan.configurations_m_rad()
+        self._programs = {self._configurations.tobytes(): self._program}
         self._confirmed = operator_confirmed_at_v0
         self._confirm = confirm
         self._character_counting = character_counting
         width = self._configurations.shape[1]
         self._configuration_port = self.DeclareVectorInputPort("configuration_m_rad", width)
         self._plan_step_port = self.DeclareVectorInputPort("plan_step", 1)
+        self._planned_port = self.DeclareAbstractInputPort(
+            "planned_configurations_m_rad", AbstractValue.Make(self._configurations))
         self._session_index = self.DeclareAbstractParameter(AbstractValue.Make(SessionBinding()))
         self._step_done_index = self.DeclareDiscreteState(np.array([-1.0]))
         self._measured_index = self.DeclareDiscreteState(self._configurations[0])
+        # The finished step's exact configuration and its plan's checksum: a new plan must
+        # continue from there, and its change is logged once.
+        self._done_configuration_index = self.DeclareDiscreteState(self._configurations[0])
+        self._plan_key_index = self.DeclareDiscreteState(
+            np.array([float(self._key(self._configurations))]))
         self.DeclareStateOutputPort("step_done", self._step_done_index)
         self.DeclareStateOutputPort("measured_configuration_m_rad", self._measured_index)
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
@@ -105,36 +126,87 @@ class StepperDriver(LeafSystem):
                                  "driver.bind_session(context, session) before running it.")
         return session
 
+    @staticmethod
+    def _key(configurations) -> int:
+        return zlib.crc32(np.ascontiguousarray(configurations, float).tobytes())
+
+    def plan_of(self, configurations) -> Plan:
+        """The plan file of a sequence of configurations on this driver's plan's tools."""
+        l_mm = self._plan.segment_length_mm
+        steps = []
+        for k, row in enumerate(np.asarray(configurations, float)):
+            segments = [row[2 * j] / (l_mm * MM) for j in range(len(self._plan.tools))]
+            whole = [int(round(m)) for m in segments]
+            if any(abs(m - w) > 1e-6 for m, w in zip(segments, whole)):
+                raise PlanRefused(f"plan step {k} inserts {np.round(row[0::2] / MM, 6).tolist()}"
+                                  f" mm, not whole {l_mm} mm segments; refused.")
+            steps.append(PlanStep(whole, [m * l_mm for m in whole],
+                                  [math.degrees(t) for t in row[1::2]], [math.nan] * 3))
+        return dataclasses.replace(self._plan, steps=steps)
+
+    def _program_for(self, configurations):
+        key = np.ascontiguousarray(configurations, float).tobytes()
+        if key not in self._programs:
+            if not np.allclose(configurations[0], self._configurations[0], rtol=0, atol=1e-12):
+                raise PlanRefused("the new plan does not start at the V(0) the boards were "
+                                  "zeroed at; refused before any motion.")
+            self._programs[key] = build_program(self.plan_of(configurations),
+                                                self._program.robot, feeds=self._feeds)
+        return self._key(configurations), self._programs[key]
+
     def _update(self, context, discrete_state):
         step = int(round(self._plan_step_port.Eval(context)[0]))
         configuration = self._configuration_port.Eval(context)
         done = int(context.get_discrete_state(self._step_done_index).GetAtIndex(0))
         if step == done:
             return
-        last = len(self._configurations) - 1
+        configurations = np.asarray(self._planned_port.Eval(context), float) \
+            if self._planned_port.HasValue(context) else self._configurations
+        last = len(configurations) - 1
         if not 0 <= step <= last:
             raise PlanRefused(f"plan_step {step} is not a step of the plan (0..{last}).")
-        planned = self._configurations[step]
+        planned = configurations[step]
         if not np.allclose(configuration, planned, rtol=0, atol=1e-9):
             raise PlanRefused(f"configuration_m_rad {np.round(configuration, 6).tolist()} is not "
                               f"plan step {step}'s {np.round(planned, 6).tolist()}; the "
                               "StepperDriver only executes plan steps.")
         if step < done:
             raise PlanRefused(f"plan step {step} after step {done}: plan steps run forward only.")
+        key, program = self._program_for(configurations)  # checked whole before any motion
+        changed = done >= 0 and key != int(
+            context.get_discrete_state(self._plan_key_index).GetAtIndex(0))
+        if changed:
+            here = context.get_discrete_state(self._done_configuration_index).get_value()
+            if not np.allclose(configurations[done], here, rtol=0, atol=1e-12):
+                raise PlanRefused(f"the new plan's step {done} is not where the boards finished "
+                                  f"plan step {done}; the StepperDriver only continues a plan "
+                                  "from where the tools are.")
         session = self._session(context)
-        run = PlanRun(self._program, session.clients, session.log,
+        run = PlanRun(program, session.clients, session.log,
                       character_counting=self._character_counting,
                       ack_margin_s=session.ack_margin_s)
+        if changed:
+            session.log.write("event", text=f"new plan after step {done}: {last} steps "
+                              f"({program.num_moves} sub-steps), checked against the robot's "
+                              "limits")
         if done < 0:
             self._start_run(run, session)
         else:
-            run.last_done_move = self._program.last_move_of_step(done)
+            run.last_done_move = program.last_move_of_step(done)
         if step > 0:
-            run.run(run.last_done_move + 1, self._program.last_move_of_step(step))
+            run.run(run.last_done_move + 1, program.last_move_of_step(step))
         discrete_state.get_mutable_vector(self._step_done_index).SetAtIndex(0, step)
+        discrete_state.get_mutable_vector(self._done_configuration_index).SetFromVector(planned)
+        discrete_state.get_mutable_vector(self._plan_key_index).SetAtIndex(0, float(key))
         if run.wpos:  # the boards' positions at the last sub-step, as logged
             discrete_state.get_mutable_vector(self._measured_index).SetFromVector(
                 self._measured(run.wpos))
+
+    def stop(self, context, reason: str):
+        """Ends a run before its plan's last step (e.g. a closed loop that stopped): every
+        board stopped and reset as on a fault, where each stopped logged (`stop`)."""
+        session = self._session(self.GetMyContextFromRoot(context))
+        PlanRun(self._program, session.clients, session.log).stop_all(reason)
 
     def _measured(self, wpos: dict[str, list[float]]) -> np.ndarray:
         p, q = self._program, self._configurations[0].copy()

@@ -11,6 +11,12 @@ PlanSource replans (loop.replan) when the estimated tip leaves the planned one b
 the threshold or is in another branch, and holds the step when the wire is not found. Open
 loop: the plan's steps are played unchanged, with the same frames taken (the dose is the
 same per step) but nothing estimated.
+
+Optional, in the same diagram: a StepperDriver (drake_cath.actuation.stepper_driver) fed by
+PlanSource's `configuration_m_rad`, `plan_step` and `planned_configurations_m_rad`, so the
+commanded steps, replans spliced in, go to the session's boards as whole plan steps, each
+new plan checked against the robot's limits before any of it is sent; and Meshcat: the truth
+anatomy and tools and the estimated tip (TipMarker), recorded while the run goes.
 """
 
 import dataclasses
@@ -19,11 +25,16 @@ import time
 from typing import Optional
 
 import numpy as np
+from pydrake.geometry import (Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Rgba, Role,
+                              SceneGraph)
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
+from drake_cath.actuation.session import GrblSession
+from drake_cath.actuation.stepper_driver import StepperDriver
+
 from drake_cath.core.configuration import segments_and_rotations
-from drake_cath.core.errors import DrakeCathError, PlanningError
+from drake_cath.core.errors import ActuationError, DrakeCathError, PlanningError
 from drake_cath.core.plan_file import Plan
 from drake_cath.core.units import MM
 from drake_cath.imaging.carm import CArm, CArmSpec
@@ -32,12 +43,17 @@ from drake_cath.imaging.register import LumenRegistration
 from drake_cath.imaging.render import CM, DSA_WINDOW, Renderer, from_grey8
 from drake_cath.loop.replan import Replanner, ReplanFailed
 from drake_cath.loop.truth import TruthWorld
+from drake_cath.planning import plan_builder
 from drake_cath.planning.setup import Setup
+from drake_cath.systems.diagram import ANATOMY_RGBA
 from drake_cath.systems.estimator_system import EstimatorSystem
 from drake_cath.systems.fluoroscopy_system import FluoroscopySystem, image_array
 from drake_cath.systems.hub_loss import HubLoss
 from drake_cath.systems.plan_source import PlanSource, plan_schedule
 from drake_cath.systems.statics_system import StaticsSystem
+from drake_cath.systems.tip_marker import TipMarker
+from drake_cath.systems.tool_visualizer import ToolVisualizer
+from drake_cath.viz.replay import add_goal_markers, set_oblique_camera, style_scene
 
 STEP_DURATION_S = 0.4
 REPLAN_THRESHOLD_MM = 2.0
@@ -45,6 +61,7 @@ REPLAN_THRESHOLD_MM = 2.0
 MAX_HOLDS = 3
 # A run ends after this many executed steps whatever happens (replans could go on).
 MAX_STEPS_FACTOR = 4
+ESTIMATE_RGBA = Rgba(0.1, 0.85, 0.2, 0.9)
 
 
 @dataclasses.dataclass
@@ -96,7 +113,12 @@ def _mm(v):
         [round(float(x) / MM, 3) for x in v]
 
 
-def run(nominal: Setup, plan: Plan, truth: TruthWorld, options: RunOptions) -> RunRecord:
+def run(nominal: Setup, plan: Plan, truth: TruthWorld, options: RunOptions, *,
+        driver: Optional[StepperDriver] = None, session: Optional[GrblSession] = None,
+        meshcat: Optional[Meshcat] = None) -> RunRecord:
+    """`driver` (with the `session` it runs on, the caller's, open) executes the commanded
+    steps on the boards; `meshcat` draws the truth world and the estimate and records it
+    (write its StaticHtml after the run)."""
     started = time.perf_counter()
     T = options.step_duration_s
     carm = CArm.for_anatomy(options.carm, nominal.anatomy)
@@ -140,10 +162,21 @@ def run(nominal: Setup, plan: Plan, truth: TruthWorld, options: RunOptions) -> R
                         source.GetInputPort("tip_estimate_W_m"))
         builder.Connect(estimator_system.GetOutputPort("estimate"),
                         source.GetInputPort("estimate"))
+    if driver is not None:
+        builder.AddNamedSystem("stepper_driver", driver)
+        for name in ("configuration_m_rad", "plan_step", "planned_configurations_m_rad"):
+            builder.Connect(source.GetOutputPort(name), driver.GetInputPort(name))
+    visualizer = None
+    if meshcat is not None:
+        visualizer = _add_meshcat(builder, meshcat, plan, truth, plant, estimator_system, T)
     diagram = builder.Build()
     simulator = Simulator(diagram)
     root = simulator.get_mutable_context()
     source_context = source.GetMyContextFromRoot(root)
+    if driver is not None:
+        driver.bind_session(root, session)
+    if visualizer is not None:
+        visualizer.StartRecording(set_transforms_while_recording=True)
 
     registration = None
     contrast = image_array(fluoro.GetOutputPort("contrast_frame_grey8").Eval(
@@ -230,6 +263,13 @@ def run(nominal: Setup, plan: Plan, truth: TruthWorld, options: RunOptions) -> R
             stop = str(e)
         except PlanningError as e:
             stop = f"the truth statics failed: {e}"
+        except ActuationError as e:  # the executor stopped every board and logged where
+            stop = f"the boards stopped: {e}"
+    if driver is not None and stop != "plan finished" and not stop.startswith("the boards"):
+        driver.stop(root, f"closed loop stopped before its plan's end: {stop}")
+    if visualizer is not None:
+        visualizer.StopRecording()
+        visualizer.PublishRecording()
     final = plant.shape(plant.GetMyContextFromRoot(root))
     reached = bool(final.success and truth.setup.task.reached(
         final.p_tip_W, truth.setup.task.tip_distance_m(final.p_tip_W)))
@@ -247,6 +287,35 @@ def run(nominal: Setup, plan: Plan, truth: TruthWorld, options: RunOptions) -> R
         stop += f"; tip in {name} at {depth / MM:.1f} mm"
     return _record(options, truth, steps, replanner.log, registration, stop, reached, fluoro,
                    started, live_frames, contrast, carm, segs, rots)
+
+
+def _add_meshcat(builder, meshcat, plan, truth, plant, estimator_system, T):
+    """The truth anatomy and tools, the truth goal and, closed loop, the estimated tip."""
+    meshcat.Delete()
+    meshcat.DeleteRecording()
+    style_scene(meshcat)
+    header = dataclasses.replace(plan, **plan_builder.plan_header(
+        truth.anatomy, truth.statics, truth.setup.task))
+    add_goal_markers(meshcat, header)
+    set_oblique_camera(meshcat, header, truth.anatomy)
+    scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
+    truth.anatomy.register_in_scene_graph(scene_graph, rgba=ANATOMY_RGBA)
+    # Published mid-step, when the step's shape is solved and its frame estimated.
+    tools = builder.AddNamedSystem("tool_visualizer", ToolVisualizer(
+        meshcat, truth.setup.tools, truth.statics.l, plant.num_nodes, T,
+        publish_offset_s=0.5 * T, prefix="truth_tools"))
+    for name in ("node_positions_W_m", "tool_segments"):
+        builder.Connect(plant.GetOutputPort(name), tools.GetInputPort(name))
+    if estimator_system is not None:
+        marker = builder.AddNamedSystem("estimate_marker", TipMarker(
+            meshcat, "estimate/tip", 1.5 * max(t.radius_m for t in truth.setup.tools),
+            ESTIMATE_RGBA, T, 0.5 * T))
+        builder.Connect(estimator_system.GetOutputPort("tip_estimate_W_m"),
+                        marker.GetInputPort("tip_W_m"))
+    params = MeshcatVisualizerParams()
+    params.role = Role.kIllustration
+    params.prefix = "anatomy"
+    return MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
 
 
 def _record(options, truth, steps, replans, registration, stop, reached, fluoro, started,

@@ -1,4 +1,5 @@
-"""What a run writes: run.json, the fluoro.png filmstrip, fluoro.gif and replay.html.
+"""What a run writes: run.json, the fluoro.png filmstrip, fluoro.gif and replay.html (the
+run's own diagram's Meshcat recording: the truth anatomy and tools, the estimated tip).
 
 The filmstrip and the gif show each live frame over the vessel roadmap (the contrast frame,
 faint, as a fluoroscope's road-mapping overlays it), with the true tip (red ring) and the
@@ -18,10 +19,11 @@ from skimage import draw  # noqa: E402
 
 from drake_cath.core.units import MM  # noqa: E402
 from drake_cath.loop.closed_loop import RunRecord  # noqa: E402
-from drake_cath.planning import plan_builder  # noqa: E402
-from drake_cath.viz.replay import write_replay  # noqa: E402
+from pydrake.geometry import Meshcat, Rgba  # noqa: E402
 
 ROADMAP_WEIGHT = 0.35
+TRUTH_PATH_RGBA = Rgba(0.85, 0.1, 0.1, 1.0)
+ESTIMATE_PATH_RGBA = Rgba(0.1, 0.7, 0.2, 1.0)
 FILMSTRIP_PANELS = 6
 GIF_FPS = 4
 
@@ -97,10 +99,16 @@ def write_gif(record: RunRecord, path: Path) -> Path:
     return path
 
 
-def write_truth_replay(record: RunRecord, truth, path: Path) -> Path:
-    """The truth world's replay of the executed steps (the actual, hub-reduced rotations)."""
-    plan = plan_builder.plan_from_controls(
-        truth.anatomy, truth.statics, truth.setup.task, record.executed_segments,
-        record.executed_rotations_rad, mode="closed-loop run (truth world)",
-        tip_decimals=None)
-    return write_replay(plan, truth.anatomy, truth.statics, path)
+def write_meshcat_html(record: RunRecord, meshcat: Meshcat, path: Path) -> Path:
+    """The run's recording (closed_loop.run drew it in its diagram) as a self-contained HTML,
+    with the true tip's path (red) and the estimated tip's (green) as lines."""
+    true = [row["truth_tip_mm"] for row in record.steps if row["truth_tip_mm"] is not None]
+    seen = [row["estimate"]["tip_mm"] for row in record.steps
+            if (row.get("estimate") or {}).get("found")]
+    for name, points, rgba in (("truth_tip_path", true, TRUTH_PATH_RGBA),
+                               ("estimated_tip_path", seen, ESTIMATE_PATH_RGBA)):
+        if len(points) >= 2:
+            meshcat.SetLine(f"paths/{name}", np.asarray(points, float).T * MM, line_width=2.0,
+                            rgba=rgba)
+    path.write_text(meshcat.StaticHtml())
+    return path

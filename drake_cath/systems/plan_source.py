@@ -59,9 +59,12 @@ class PlanSource(LeafSystem):
         output_ports:
         - configuration_m_rad
         - plan_step
+        - planned_configurations_m_rad
 
     `configuration_m_rad` is [insertion_1 (m), rotation_1 (rad), insertion_2, ...], innermost
-    tool first, insertion δ_j = M_j·l; `plan_step` a 1-vector, the index k of the current step.
+    tool first, insertion δ_j = M_j·l; `plan_step` a 1-vector, the index k of the current step;
+    `planned_configurations_m_rad` (abstract, an array of one such row per step) the whole
+    sequence being played, from V(0), replans spliced in (what a StepperDriver checks).
 
     Replanning hook (for a later fluoroscopy loop): `tip_estimate_W_m` takes a measured tip
     position. When it is connected and a `replanner` callable is given, the source compares
@@ -109,6 +112,10 @@ class PlanSource(LeafSystem):
                                      self._calc_configuration, prerequisites_of_calc=depends_on)
         self.DeclareVectorOutputPort("plan_step", 1, self._calc_plan_step,
                                      prerequisites_of_calc=depends_on)
+        self.DeclareAbstractOutputPort(
+            "planned_configurations_m_rad", lambda: AbstractValue.Make(configurations),
+            lambda context, out: out.set_value(self.schedule(context).configurations_m_rad),
+            prerequisites_of_calc={self.abstract_state_ticket(self._schedule_index)})
         self._tip_estimate_port = self.DeclareVectorInputPort("tip_estimate_W_m", 3)
         self._estimate_port = self.DeclareAbstractInputPort("estimate",
                                                             AbstractValue.Make(object()))
