@@ -32,7 +32,7 @@ def register(subparsers):
     p.add_argument("--scenario", required=True)
     p.add_argument("--plan", help="plan.json made for the scenario (default: plan it now)")
     p.add_argument("--truth", default="", help="a_mm=,b_mm=,alpha_deg=,ei_scale=,bend_deg=,"
-                   "hub_loss= (unknown to the controller)")
+                   "hub_loss=,hub_deadband_deg= (unknown to the controller)")
     p.add_argument("--closed-loop", action="store_true",
                    help="register, estimate and replan from the fluoroscopy")
     p.add_argument("--threshold-mm", type=float, default=2.0,

@@ -136,8 +136,9 @@ def run(nominal: Setup, plan: Plan, truth: TruthWorld, options: RunOptions, *,
         replan_threshold_m=options.replan_threshold_mm * MM,
         branch_of=(lambda p: replanner.model.task.tip_branch(p)[0])
         if task.branch_goal is not None else None))
-    hub = builder.AddNamedSystem("hub_loss", HubLoss(nominal.space.initial_rotations_rad,
-                                                     truth.spec.hub_loss))
+    hub = builder.AddNamedSystem("hub_loss", HubLoss(
+        nominal.space.initial_rotations_rad, truth.spec.hub_loss,
+        math.radians(truth.spec.hub_deadband_deg), T))
     plant = builder.AddNamedSystem("truth_statics", StaticsSystem(
         truth.statics, T, max_segments=travel))
     fluoro = builder.AddNamedSystem("fluoroscopy", FluoroscopySystem(
@@ -277,8 +278,8 @@ def run(nominal: Setup, plan: Plan, truth: TruthWorld, options: RunOptions, *,
     n_exec = len(steps)
     segs = [segments_and_rotations(r, nominal.statics.l)[0]
             for r in executed.configurations_m_rad[:n_exec]]
-    rots = [list(truth.actual_rotations(r[1::2], nominal.space.initial_rotations_rad))
-            for r in executed.configurations_m_rad[:n_exec]]
+    rots = truth.actual_rotation_sequence(executed.configurations_m_rad[:n_exec, 1::2],
+                                          nominal.space.initial_rotations_rad)
     if entered_any:
         reached = False
         stop += f"; the tools entered {entered_any}"

@@ -1,11 +1,15 @@
 """The closed loop's measurements on a scenario (docs/results.md):
 
-    python -m drake_cath.loop.measure --out out/closed_loop_measure [--quick]
+    python -m drake_cath.loop.measure --out out/closed_loop_measure [--skip ...]
+    python -m drake_cath.loop.measure --scenario S --plan P --grid G.yaml --out DIR \
+        --skip registration tip loop
 
 - registration error over one-axis grid points (a, b, α each alone);
 - the 3D tip error of the estimator at every step of the nominal plan replayed in a truth
   world (the anatomy moved, with and without tool-parameter error), median and worst;
 - closed loop against open loop in a handful of truth worlds;
+- with --grid, at every point of the grid's one-axis sweeps (in its frame): the
+  registration error and the tip error at every step of the nominal plan;
 writes measure.json and prints the tables.
 """
 
@@ -26,9 +30,11 @@ from drake_cath.imaging.estimator import WireEstimator
 from drake_cath.imaging.register import LumenRegistration
 from drake_cath.loop.closed_loop import RunOptions, run
 from drake_cath.loop.truth import TruthSpec, make_truth_world
+from drake_cath.core.plan_file import read_plan
 from drake_cath.planning.run import plan
 from drake_cath.planning.scenario import load_scenario, with_overrides
 from drake_cath.planning.setup import make_setup
+from drake_cath.study.grid import AXES, PerturbationFrame, grid_points, load_grid_spec
 
 SCENARIO = REPO_DIR / "models" / "scenarios" / "lcca_default.yaml"
 REGISTRATION_POINTS = [(a, 0, 0) for a in (-10, -5, 5, 10)] + \
@@ -40,10 +46,10 @@ LOOP_CASES = ["a_mm=5", "a_mm=-5", "b_mm=-7.5", "b_mm=10", "alpha_deg=10", "alph
               "a_mm=5,b_mm=-7.5,alpha_deg=10,ei_scale=0.8,bend_deg=-5"]
 
 
-def registration_errors(setup, carm, renderer, rng) -> list:
+def registration_errors(setup, carm, renderer, rng, frame=None) -> list:
     rows = []
     for point in REGISTRATION_POINTS:
-        truth = make_truth_world(setup, TruthSpec(*point))
+        truth = make_truth_world(setup, TruthSpec(*point), frame)
         mesh = truth.anatomy.mesh_W
         dsa = renderer.dsa_log_attenuation(
             render.mesh_path_length(carm, mesh.vertices, mesh.faces), rng)
@@ -57,22 +63,24 @@ def registration_errors(setup, carm, renderer, rng) -> list:
     return rows
 
 
-def tip_errors(setup, nominal_plan, carm, renderer, rng, truth_text: str) -> dict:
+def tip_errors(setup, nominal_plan, carm, renderer, rng, truth_text: str,
+               perturbation=None) -> dict:
     """The nominal plan replayed open loop in the truth world; every step's frame estimated
     with the model in the registered anatomy, warm from the previous estimate."""
-    truth = make_truth_world(setup, TruthSpec.parse(truth_text))
+    truth = make_truth_world(setup, TruthSpec.parse(truth_text), perturbation)
     mesh = truth.anatomy.mesh_W
     dsa = renderer.dsa_log_attenuation(
         render.mesh_path_length(carm, mesh.vertices, mesh.faces), rng)
     registrar = LumenRegistration(carm, setup.anatomy, lambda p: truth.frame.X_AAp(*p))
     found = registrar.register(dsa / (renderer.attenuation.contrast_per_cm / render.CM))
     model = setup.moved(found.X_AAp)
-    estimator = WireEstimator(carm, model.statics, [0, 1])
+    estimator = WireEstimator(carm, model.statics, [j for j in range(len(setup.tools))
+                                                    if setup.space.rotates(j)])
     segments, rotations = nominal_plan.controls()
     previous_truth, previous, errors, commanded_errors, lost = None, None, [], [], 0
     previous_model = None
-    for m, t in zip(segments, rotations):
-        actual = truth.actual_rotations(t, rotations[0])
+    actuals = truth.actual_rotation_sequence(rotations, rotations[0])
+    for m, t, actual in zip(segments, rotations, actuals):
         shape = truth.statics.move(previous_truth, m, actual)
         if not shape.success:
             break
@@ -90,11 +98,18 @@ def tip_errors(setup, nominal_plan, carm, renderer, rng, truth_text: str) -> dic
             continue
         previous = estimate
         errors.append(float(np.linalg.norm(estimate.tip_W - shape.p_tip_W)))
+    registration = [round(float(x - t), 3) for x, t in zip(found.params, truth.spec.pose)]
+
+    def mm(values, f):
+        return round(f(values) / MM, 3) if values else None
+
     row = {"truth": truth_text, "steps": len(errors) + lost, "lost": lost,
-           "median_mm": round(statistics.median(errors) / MM, 3),
-           "worst_mm": round(max(errors) / MM, 3),
-           "commanded_model_median_mm": round(statistics.median(commanded_errors) / MM, 3),
-           "commanded_model_worst_mm": round(max(commanded_errors) / MM, 3)}
+           "plan_steps": len(segments), "registration_error_mm_mm_deg": registration,
+           "registration_s": round(found.seconds, 2),
+           "median_mm": mm(errors, statistics.median), "worst_mm": mm(errors, max),
+           "commanded_model_median_mm": mm(commanded_errors, statistics.median),
+           "commanded_model_worst_mm": mm(commanded_errors, max),
+           "errors_mm": [round(e / MM, 3) for e in errors]}
     print(f"tip error {truth_text}: {row}")
     return row
 
@@ -124,24 +139,50 @@ def loop_cases(setup, nominal_plan, cases) -> list:
     return rows
 
 
+def grid_errors(setup, nominal_plan, carm, renderer, rng, spec) -> list:
+    """Registration and tip errors at every one-axis point of the grid (nominal excluded)."""
+    rows = []
+    for point in grid_points(spec):
+        if point.group not in AXES:
+            continue
+        text = ",".join(f"{k}={v:g}" for k, v in point.as_dict().items())
+        try:
+            rows.append(tip_errors(setup, nominal_plan, carm, renderer, rng, text, spec.frame))
+        except DrakeCathError as e:  # e.g. the introducer outside the moved lumen: refused
+            rows.append({"truth": text, "error": str(e)})
+            print(f"grid {text}: {e}")
+    return rows
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", required=True)
+    parser.add_argument("--scenario", default=str(SCENARIO))
+    parser.add_argument("--plan", help="the nominal plan.json (default: planned now)")
+    parser.add_argument("--grid", help="a study grid YAML: measure at its one-axis points")
     parser.add_argument("--skip", nargs="*", default=[], choices=["registration", "tip", "loop"])
     args = parser.parse_args(argv)
-    setup = make_setup(with_overrides(load_scenario(SCENARIO), verify_with="none"))
-    nominal_plan = plan(setup).plan
+    scenario_path = Path(args.scenario).resolve()
+    setup = make_setup(with_overrides(load_scenario(scenario_path), verify_with="none"))
+    nominal_plan = read_plan(args.plan) if args.plan else plan(setup).plan
     carm = CArm.for_anatomy(CArmSpec(), setup.anatomy)
     renderer = render.Renderer(carm)
     rng = np.random.default_rng(0)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    result = {"scenario": str(SCENARIO.relative_to(REPO_DIR))}
+    spec = load_grid_spec(args.grid) if args.grid else None
+    frame = spec.frame if spec is not None else PerturbationFrame()
+    where = scenario_path.relative_to(REPO_DIR) if scenario_path.is_relative_to(REPO_DIR) \
+        else scenario_path
+    result = {"scenario": str(where), "grid": args.grid}
     if "registration" not in args.skip:
-        result["registration"] = registration_errors(setup, carm, renderer, rng)
+        result["registration"] = registration_errors(setup, carm, renderer, rng, frame)
     if "tip" not in args.skip:
-        result["tip_error"] = [tip_errors(setup, nominal_plan, carm, renderer, rng, t)
+        result["tip_error"] = [tip_errors(setup, nominal_plan, carm, renderer, rng, t, frame)
                                for t in TIP_POINTS]
+    if spec is not None:
+        result["grid_points"] = grid_errors(setup, nominal_plan, carm, renderer, rng, spec)
+        (out / "measure.json").write_text(json.dumps(result, indent=1))
     if "loop" not in args.skip:
         result["loop"] = loop_cases(setup, nominal_plan, LOOP_CASES)
         replans = [s for row in result["loop"] if "closed" in row

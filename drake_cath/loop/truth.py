@@ -2,7 +2,8 @@
 
 The project's statics run with truth parameters: the vessels moved by (a, b, α) as in the
 study (drake_cath.study.grid), each tool's bending stiffness scaled, its pre-bend changed,
-and a fraction of each commanded turn lost at the hub. The controller sees only images and
+a fraction of each commanded turn lost at the hub and a dead band at the hub on each reversal
+of the rotation (drake_cath.systems.hub_loss). The controller sees only images and
 its own commands.
 """
 
@@ -13,10 +14,10 @@ from drake_cath.core.errors import ConfigError, DrakeCathError
 from drake_cath.core.units import MM
 from drake_cath.planning.scenario import build_statics
 from drake_cath.planning.setup import Setup, ThroughSetup
-from drake_cath.systems.hub_loss import turned_rotations
+from drake_cath.systems.hub_loss import actual_rotation_sequence
 from drake_cath.study.grid import CoronalFrame, PerturbationFrame
 
-KEYS = ("a_mm", "b_mm", "alpha_deg", "ei_scale", "bend_deg", "hub_loss")
+KEYS = ("a_mm", "b_mm", "alpha_deg", "ei_scale", "bend_deg", "hub_loss", "hub_deadband_deg")
 
 
 @dataclasses.dataclass
@@ -27,10 +28,12 @@ class TruthSpec:
     ei_scale: float = 1.0  # every tool's EI times this
     bend_deg: float = 0.0  # added to every pre-bent tip section's bend angle
     hub_loss: float = 0.0  # the fraction of each commanded turn the hub loses (0..1)
+    hub_deadband_deg: float = 0.0  # lost after each reversal of the rotation, at most (≥ 0)
 
     @classmethod
     def parse(cls, text: str) -> "TruthSpec":
-        """`a_mm=5,b_mm=-7.5,alpha_deg=10,ei_scale=0.8,bend_deg=-5,hub_loss=0.1`."""
+        """`a_mm=5,b_mm=-7.5,alpha_deg=10,ei_scale=0.8,bend_deg=-5,hub_loss=0.1,
+        hub_deadband_deg=3`."""
         values = {}
         for item in filter(None, (s.strip() for s in (text or "").split(","))):
             key, _, value = item.partition("=")
@@ -46,6 +49,9 @@ class TruthSpec:
             raise ConfigError(f"--truth: ei_scale must be positive, got {spec.ei_scale}.")
         if not 0.0 <= spec.hub_loss < 1.0:
             raise ConfigError(f"--truth: hub_loss is a fraction in [0, 1), got {spec.hub_loss}.")
+        if not 0.0 <= spec.hub_deadband_deg < 180.0:
+            raise ConfigError(f"--truth: hub_deadband_deg is an angle in [0, 180) deg, got "
+                              f"{spec.hub_deadband_deg}.")
         return spec
 
     @property
@@ -78,10 +84,15 @@ class TruthWorld(ThroughSetup):
     setup: Setup  # the moved anatomy, with the truth tools' statics
     frame: CoronalFrame
 
+    def actual_rotation_sequence(self, commanded_rad, initial_rad) -> list:
+        """The tips' rotations over a sequence of commanded rotations (steps × tools) from
+        V(0): each turn less the hub's fraction loss, and its dead band after each reversal."""
+        return actual_rotation_sequence(commanded_rad, initial_rad, self.spec.hub_loss,
+                                        math.radians(self.spec.hub_deadband_deg)).tolist()
+
     def actual_rotations(self, commanded_rad, initial_rad) -> list:
-        """What the tools' tips turn by: each commanded turn from V(0) less the hub's loss."""
-        return [float(t) for t in turned_rotations(commanded_rad, initial_rad,
-                                                   self.spec.hub_loss)]
+        """The tips' rotations after one turn from V(0) straight to `commanded_rad`."""
+        return self.actual_rotation_sequence([initial_rad, commanded_rad], initial_rad)[-1]
 
 
 def make_truth_world(nominal: Setup, spec: TruthSpec,
