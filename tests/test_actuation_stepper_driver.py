@@ -7,17 +7,20 @@ import math
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
+from drake_cath.actuation.gcode import build_program
 from drake_cath.actuation.grbl_client import GrblClient
 from drake_cath.actuation.grbl_codes import PlanRefused
 from drake_cath.actuation.grbl_settings import load_checked_robot
 from drake_cath.actuation.run_log import RunLog, read_log
 from drake_cath.actuation.session import GrblSession, open_session
 from drake_cath.actuation.stepper_driver import StepperDriver
-from drake_cath.actuation.synthetic_plan import synthetic_guidewire_plan, two_tool_plan
+from drake_cath.actuation.synthetic_plan import (GUIDEWIRE_SEQUENCE, synthetic_guidewire_plan,
+                                                two_tool_plan)
 from drake_cath.cli import main
 from drake_cath.core.paths import HARDWARE_DIR
 from drake_cath.core.errors import ActuationError
@@ -224,3 +227,85 @@ def test_the_driver_holds_no_session(mechanism, tmp_path):
         clone = driver.GetMyContextFromRoot(context.Clone())
         assert driver._session(clone) is session
         assert not any(isinstance(v, GrblSession) for v in vars(driver).values())
+
+
+# A replan at plan step 3 (from the wire at 16 segments and 30°): on to 22 segments, turning
+# back to -20°.
+REPLAN_FROM_STEP_3 = ((16, 30.0), (18, 0.0), (20, -20.0), (22, -20.0))
+
+
+def test_a_replanned_sequence_reaches_the_boards_as_a_new_plan(mechanism, tmp_path):
+    plan_source = pytest.importorskip("drake_cath.systems.plan_source")
+    plan = synthetic_guidewire_plan()
+    replanned = synthetic_guidewire_plan(REPLAN_FROM_STEP_3)
+    step_s = 0.5
+
+    def replanner(request):
+        if request.step != 3:
+            return None
+        assert np.allclose(request.configuration_m_rad, replanned.configurations_m_rad()[0])
+        return plan_source.Schedule(replanned.configurations_m_rad(), replanned.tips_m())
+
+    builder = DiagramBuilder()
+    source = builder.AddSystem(plan_source.PlanSource(plan_source.plan_schedule(plan), step_s,
+                                                      replanner=replanner))
+    far = builder.AddSystem(ConstantVectorSource([1.0, 1.0, 1.0]))  # always "off the plan"
+    builder.Connect(far.get_output_port(), source.GetInputPort("tip_estimate_W_m"))
+    with simulated_session(mechanism, tmp_path / "r.jsonl") as session:
+        driver = builder.AddSystem(StepperDriver(plan, mechanism, period_s=step_s / 2))
+        for name in ("configuration_m_rad", "plan_step", "planned_configurations_m_rad"):
+            builder.Connect(source.GetOutputPort(name), driver.GetInputPort(name))
+        simulator = Simulator(builder.Build())
+        driver.bind_session(simulator.get_mutable_context(), session)
+        simulator.AdvanceTo(step_s * 7.5)
+        context = driver.GetMyContextFromRoot(simulator.get_context())
+        assert driver.GetOutputPort("step_done").Eval(context)[0] == 6
+        executed = synthetic_guidewire_plan(GUIDEWIRE_SEQUENCE[:4] + REPLAN_FROM_STEP_3[1:])
+        program = build_program(executed, mechanism)
+        assert session.simulators['wire'].machine_steps()[:2] == program.moves[-1].boards[0].steps
+    records = read_log(tmp_path / "r.jsonl")
+    sent = [r["text"] for r in records if r["kind"] == "tx"
+            and (r["text"].startswith("G1 ") or r["text"] == "G4 P0")]
+    assert sent == [line for m in program.moves for line in m.board("wire").lines]
+    events = [r["text"] for r in records if r["kind"] == "event"]
+    assert any(e.startswith("new plan after step 3: 6 steps") for e in events), events
+
+
+class _SwitchingSource(LeafSystem):
+    """Plays `first` until `switch_s`, then `second` (both whole sequences from V(0)): a
+    source that rewrites a step already run, which no PlanSource does."""
+
+    def __init__(self, first, second, switch_s, step_s):
+        super().__init__()
+        rows = lambda t: second if t >= switch_s else first  # noqa: E731
+        k = lambda c: min(int(c.get_time() / step_s + 1e-9), len(first) - 1)  # noqa: E731
+        self.DeclareVectorOutputPort(
+            "configuration_m_rad", first.shape[1],
+            lambda c, o: o.SetFromVector(rows(c.get_time())[k(c)]))
+        self.DeclareVectorOutputPort("plan_step", 1, lambda c, o: o.SetFromVector([k(c)]))
+        self.DeclareAbstractOutputPort("planned_configurations_m_rad",
+                                       lambda: AbstractValue.Make(first),
+                                       lambda c, o: o.set_value(rows(c.get_time())))
+
+
+def test_a_new_plan_that_rewrites_a_finished_step_is_refused(mechanism, tmp_path):
+    plan = synthetic_guidewire_plan()
+    q = plan.configurations_m_rad()
+    rewritten = q.copy()
+    rewritten[3, 1] += math.radians(15.0)  # step 3, already run, turned 15° more
+    builder = DiagramBuilder()
+    source = builder.AddSystem(_SwitchingSource(q, rewritten, 3.6, 1.0))
+    with simulated_session(mechanism, tmp_path / "r.jsonl") as session:
+        driver = builder.AddSystem(StepperDriver(plan, mechanism, period_s=0.5))
+        for name in ("configuration_m_rad", "plan_step", "planned_configurations_m_rad"):
+            builder.Connect(source.GetOutputPort(name), driver.GetInputPort(name))
+        simulator = Simulator(builder.Build())
+        driver.bind_session(simulator.get_mutable_context(), session)
+        simulator.AdvanceTo(3.75)
+        sent_before = sent_lines(session.log.path)
+        with pytest.raises(PlanRefused, match="not where the boards finished plan step 3"):
+            simulator.AdvanceTo(4.25)
+        assert sent_lines(session.log.path) == sent_before
+        program = build_program(plan, mechanism)
+        at_step_3 = program.moves[program.last_move_of_step(3) - 1].boards[0].steps
+        assert session.simulators['wire'].machine_steps()[:2] == at_step_3
