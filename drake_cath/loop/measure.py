@@ -139,8 +139,9 @@ def loop_cases(setup, nominal_plan, cases) -> list:
     return rows
 
 
-def grid_errors(setup, nominal_plan, carm, renderer, rng, spec) -> list:
-    """Registration and tip errors at every one-axis point of the grid (nominal excluded)."""
+def grid_errors(setup, nominal_plan, carm, renderer, rng, spec, partial: Path) -> list:
+    """Registration and tip errors at every one-axis point of the grid (nominal excluded);
+    each row is also appended to `partial` (JSON lines) as it is measured."""
     rows = []
     for point in grid_points(spec):
         if point.group not in AXES:
@@ -151,6 +152,8 @@ def grid_errors(setup, nominal_plan, carm, renderer, rng, spec) -> list:
         except DrakeCathError as e:  # e.g. the introducer outside the moved lumen: refused
             rows.append({"truth": text, "error": str(e)})
             print(f"grid {text}: {e}")
+        with partial.open("a") as f:
+            f.write(json.dumps(rows[-1]) + "\n")
     return rows
 
 
@@ -165,13 +168,16 @@ def main(argv=None):
     scenario_path = Path(args.scenario).resolve()
     setup = make_setup(with_overrides(load_scenario(scenario_path), verify_with="none"))
     nominal_plan = read_plan(args.plan) if args.plan else plan(setup).plan
-    carm = CArm.for_anatomy(CArmSpec(), setup.anatomy)
+    spec = load_grid_spec(args.grid) if args.grid else None
+    frame = spec.frame if spec is not None else PerturbationFrame()
+    # The grid's lateral and axial axes are the patient's left and superior (study.grid):
+    # the A/P C-arm is placed by them, so an anatomy in another frame is seen from the front.
+    carm = CArm.for_anatomy(CArmSpec(patient_left=list(frame.lateral),
+                                     patient_superior=list(frame.axial)), setup.anatomy)
     renderer = render.Renderer(carm)
     rng = np.random.default_rng(0)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    spec = load_grid_spec(args.grid) if args.grid else None
-    frame = spec.frame if spec is not None else PerturbationFrame()
     where = scenario_path.relative_to(REPO_DIR) if scenario_path.is_relative_to(REPO_DIR) \
         else scenario_path
     result = {"scenario": str(where), "grid": args.grid}
@@ -181,7 +187,8 @@ def main(argv=None):
         result["tip_error"] = [tip_errors(setup, nominal_plan, carm, renderer, rng, t, frame)
                                for t in TIP_POINTS]
     if spec is not None:
-        result["grid_points"] = grid_errors(setup, nominal_plan, carm, renderer, rng, spec)
+        result["grid_points"] = grid_errors(setup, nominal_plan, carm, renderer, rng, spec,
+                                            out / "grid_points.jsonl")
         (out / "measure.json").write_text(json.dumps(result, indent=1))
     if "loop" not in args.skip:
         result["loop"] = loop_cases(setup, nominal_plan, LOOP_CASES)
