@@ -266,6 +266,10 @@ def run(nominal: Setup, plan: Plan, truth: TruthWorld, options: RunOptions, *,
             stop = f"the truth statics failed: {e}"
         except ActuationError as e:  # the executor stopped every board and logged where
             stop = f"the boards stopped: {e}"
+        except KeyboardInterrupt:  # between two steps (within one, the executor stops)
+            if driver is None:
+                raise
+            stop = "interrupted by Ctrl-C"
     if driver is not None and stop != "plan finished" and not stop.startswith("the boards"):
         driver.stop(root, f"closed loop stopped before its plan's end: {stop}")
     if visualizer is not None:
