@@ -99,8 +99,8 @@ class StepperDriver(LeafSystem):
         self._session_index = self.DeclareAbstractParameter(AbstractValue.Make(SessionBinding()))
         self._step_done_index = self.DeclareDiscreteState(np.array([-1.0]))
         self._measured_index = self.DeclareDiscreteState(self._configurations[0])
-        # The finished step's exact configuration and its plan's checksum: a new plan must
-        # continue from there, and its change is logged once.
+        # The finished step's exact configuration (every later plan must pass through it)
+        # and its plan's checksum (a change of plan is logged once).
         self._done_configuration_index = self.DeclareDiscreteState(self._configurations[0])
         self._plan_key_index = self.DeclareDiscreteState(
             np.array([float(self._key(self._configurations))]))
@@ -175,7 +175,7 @@ class StepperDriver(LeafSystem):
         key, program = self._program_for(configurations)  # checked whole before any motion
         changed = done >= 0 and key != int(
             context.get_discrete_state(self._plan_key_index).GetAtIndex(0))
-        if changed:
+        if done >= 0:  # whatever the checksum says, the plan must go on from the boards
             here = context.get_discrete_state(self._done_configuration_index).get_value()
             if not np.allclose(configurations[done], here, rtol=0, atol=1e-12):
                 raise PlanRefused(f"the new plan's step {done} is not where the boards finished "
