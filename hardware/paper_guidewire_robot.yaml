@@ -37,6 +37,27 @@ controllers:
         # A plan step is a quasi-static increment; a larger jump means the plan's statics do
         # not describe the motion in between.
         max_step: 10.0
+        # Re-grip (clutch): a clamp at the introducer holds the tool while the carriage runs back with
+        # its gripper open, then the gripper closes and the clamp opens, so the insertion is not
+        # bounded by the 100 mm travel. GRBL 1.1h's two accessory outputs drive the solenoids: M8/M9
+        # the flood coolant pin (Uno A3, the CNC Shield's CoolEn; coolant_control.c) closes the
+        # normally-open clamp; M3 S1000/M5 the spindle PWM (D11 with the stock VARIABLE_SPINDLE;
+        # S1000 = $30 gives a steady high, S0 would leave it off) opens the normally-closed gripper.
+        # Both lines wait for the planner to empty (protocol_buffer_synchronize); a reset turns both
+        # off (mc_reset), so the gripper then holds the tool: fail-safe. M7 needs ENABLE_M7 (off in
+        # stock config.h). Small 12 V push-pull solenoids switch in tens of ms: settle_s 0.25 s
+        # leaves a margin (measure yours).
+        # max_insertion_mm: the tool's length less what stays outside the introducer.
+        # wire: 2600 mm (radifocus_glidewire_035) - 150 mm from the introducer clamp to the
+        # gripper at the carriage's proximal end (100 mm travel + jaws) = 2450 mm.
+        regrip:
+          clamp_on: M8
+          clamp_off: M9
+          gripper_open: "M3 S1000"
+          gripper_close: M5
+          settle_s: 0.25
+          max_insertion_mm: 2450
+          source: "GRBL 1.1h gcode.c (M3-M5, M8-M9), coolant_control.c, spindle_control.c, config.h"
       - grbl_axis: Y
         tool: radifocus_glidewire_035
         dof: rotation

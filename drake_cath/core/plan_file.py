@@ -12,7 +12,7 @@ import dataclasses
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Optional
 
 import numpy as np
 
@@ -32,6 +32,11 @@ class PlanStep:
     tip_mm: list[float]
     energy_J: float = 0.0
     contacts: int = 0
+    # On a robot: each tool's insertion stage (mm, null where no axis drives it), and the
+    # re-grips before this step's move ({tool, stage_from_mm, stage_to_mm}; core.regrip).
+    # Absent in older plans: the stages then follow the insertions, with no re-grip.
+    stage_mm: Optional[list] = None
+    regrip: Optional[list] = None
 
 
 @dataclasses.dataclass
@@ -61,7 +66,8 @@ class Plan:
         for field in dataclasses.fields(self):
             if field.name != "extra":
                 d[field.name] = getattr(self, field.name)
-        d["steps"] = [dataclasses.asdict(s) for s in self.steps]
+        d["steps"] = [{k: v for k, v in dataclasses.asdict(s).items()
+                       if v is not None or k not in _OPTIONAL_STEP_KEYS} for s in self.steps]
         d.update(self.extra)
         return d
 
@@ -98,6 +104,7 @@ class Plan:
 
 _REQUIRED_KEYS = ("segment_length_mm", "tools", "anatomy", "start", "goal", "steps", "result")
 _STEP_KEYS = ("segments", "insertion_mm", "rotation_deg", "tip_mm")
+_OPTIONAL_STEP_KEYS = ("stage_mm", "regrip")
 
 
 def read_plan(path) -> Plan:
@@ -128,7 +135,11 @@ def read_plan(path) -> Plan:
             if len(s[k]) != num_tools:
                 raise DrakeCathError(f"{path}: steps[{i}].{k} has {len(s[k])} entries for "
                                      f"{num_tools} tools.")
-        steps.append(PlanStep(**{k: s[k] for k in (*_STEP_KEYS, "energy_J", "contacts") if k in s}))
+        if "stage_mm" in s and len(s["stage_mm"]) != num_tools:
+            raise DrakeCathError(f"{path}: steps[{i}].stage_mm has {len(s['stage_mm'])} entries "
+                                 f"for {num_tools} tools.")
+        steps.append(PlanStep(**{k: s[k] for k in (*_STEP_KEYS, "energy_J", "contacts",
+                                                   *_OPTIONAL_STEP_KEYS) if k in s}))
     if not steps:
         raise DrakeCathError(f"{path}: the plan has no steps.")
     known = set(_REQUIRED_KEYS) | {"format", "units", "provenance"}

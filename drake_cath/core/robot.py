@@ -58,6 +58,35 @@ class DriveLimit:
     source: str = ""
 
 
+# GRBL 1.1h's accessory outputs with its stock config.h: M8/M9 the flood coolant pin (Uno A3, the
+# CNC Shield's CoolEn), M3/M4/M5 the spindle (VARIABLE_SPINDLE: PWM on D11, on only with S > 0).
+# M7 (mist, A4) exists only with ENABLE_M7, which config.h leaves commented out: error:20.
+ACCESSORY_OUTPUTS = {"M8": "coolant", "M9": "coolant", "M3": "spindle", "M4": "spindle",
+                     "M5": "spindle"}
+
+
+@dataclasses.dataclass
+class Regrip:
+    """The clutch of an insertion axis: a clamp at the introducer holds the tool while the
+    stage travels back with its gripper open, then the gripper takes the tool again, so the
+    tool's insertion is bounded by `max_insertion_mm`, not by the stage's travel. Each switch
+    is one GRBL accessory line, followed by a `G4 P settle_s` dwell for the solenoid."""
+    clamp_on: str = "M8"
+    clamp_off: str = "M9"
+    gripper_open: str = "M3 S1000"
+    gripper_close: str = "M5"
+    settle_s: float = REQUIRED
+    max_insertion_mm: float = REQUIRED  # the tool's deepest insertion from the introducer
+    return_feed_per_min: Optional[float] = None  # the stage's travel back (None: max feed)
+    source: str = ""
+
+    def lines(self) -> tuple[str, ...]:
+        return (self.clamp_on, self.clamp_off, self.gripper_open, self.gripper_close)
+
+    def settle_line(self) -> str:
+        return f"G4 P{self.settle_s:g}"
+
+
 @dataclasses.dataclass
 class Axis:
     """One GRBL axis driving one degree of freedom, in mm (insertion) or degrees (rotation)."""
@@ -77,6 +106,8 @@ class Axis:
     max_step: float = REQUIRED  # largest change of this degree of freedom in one plan step
     # The force or torque limit (None: not given; the planner's force check needs it).
     limit: Optional[DriveLimit] = None
+    # insertion only: the re-grip clutch (None: the tool's insertion stays within the travel).
+    regrip: Optional[Regrip] = None
 
     @property
     def unit(self) -> str:
@@ -139,6 +170,15 @@ class Robot:
 
     def drives(self, tool: str, dof: str) -> bool:
         return (tool, dof) in self.dofs()
+
+    def insertion_axis(self, tool: str) -> Optional[tuple[Controller, Axis]]:
+        return next(((c, a) for c, a in self.axes() if a.tool == tool and a.dof == INSERTION),
+                    None)
+
+    def regrip(self, tool: str) -> Optional[Regrip]:
+        """The clutch of `tool`'s insertion axis, or None."""
+        found = self.insertion_axis(tool)
+        return found[1].regrip if found else None
 
     def force_limits(self) -> dict:
         """{(tool, insertion | rotation): N or N·m, or None where the YAML gives no limit}."""
@@ -226,7 +266,49 @@ def check_robot(robot: Robot, where: str):
             if a.dof == INSERTION and not 0.0 <= a.position_at_start <= a.travel:
                 raise ConfigError(f"{what}: position_at_start={a.position_at_start} is outside "
                                   f"the stage travel 0..{a.travel} mm.")
+            if a.regrip is not None:
+                check_regrip(what, a, c)
             rate = a.max_feed_per_min / 60.0 * a.steps_per_unit
             if rate > c.max_step_rate_hz:
                 raise ConfigError(f"{what}: max feed {a.max_feed_per_min}/min needs {rate:.0f} "
                                   f"step/s, above the board's {c.max_step_rate_hz:.0f}; lower it.")
+
+
+def _accessory_output(what: str, line: str) -> str:
+    words = line.split()
+    code = words[0] if words else ""
+    if code == "M7":
+        raise ConfigError(f"{what}: M7 (mist coolant) needs ENABLE_M7 in GRBL's config.h, "
+                          "which stock GRBL 1.1h leaves off (error:20); use M8/M9 or M3/M5.")
+    if code not in ACCESSORY_OUTPUTS or any(not w.startswith("S") for w in words[1:]):
+        raise ConfigError(f"{what}: '{line}' is not a GRBL 1.1 accessory line; use one of "
+                          f"{', '.join(ACCESSORY_OUTPUTS)} (M3/M4 with S > 0 to switch on).")
+    return ACCESSORY_OUTPUTS[code]
+
+
+def check_regrip(what: str, a: Axis, c: Controller):
+    r = a.regrip
+    where = f"{what} regrip"
+    if a.dof != INSERTION:
+        raise ConfigError(f"{where}: only an insertion axis re-grips; remove it.")
+    check_positive(where, settle_s=r.settle_s, max_insertion_mm=r.max_insertion_mm)
+    if r.max_insertion_mm <= a.travel:
+        raise ConfigError(f"{where}: max_insertion_mm {r.max_insertion_mm} is not beyond the "
+                          f"stage travel {a.travel} mm; without re-grips that is the limit "
+                          "anyway: remove the section or raise it.")
+    if r.return_feed_per_min is not None and not 0 < r.return_feed_per_min <= a.max_feed_per_min:
+        raise ConfigError(f"{where}: return_feed_per_min {r.return_feed_per_min} is outside "
+                          f"0..{a.max_feed_per_min} (the axis's max feed).")
+    clamp = {_accessory_output(where + " clamp_on", r.clamp_on),
+             _accessory_output(where + " clamp_off", r.clamp_off)}
+    gripper = {_accessory_output(where + " gripper_open", r.gripper_open),
+               _accessory_output(where + " gripper_close", r.gripper_close)}
+    if len(clamp) != 1 or len(gripper) != 1 or clamp == gripper:
+        raise ConfigError(f"{where}: the clamp and the gripper each need one output of their "
+                          "own (e.g. clamp M8/M9 on the coolant pin, gripper M3 S1000/M5 on the "
+                          "spindle pin).")
+    for other in c.axes:
+        if other is not a and other.regrip is not None:
+            raise ConfigError(f"{where}: axis {other.grbl_axis} of the same board re-grips too, "
+                              "but a stock GRBL 1.1h board has only two accessory outputs "
+                              "(coolant, spindle): give one axis per board a regrip.")

@@ -163,7 +163,7 @@ def _scenario(args: argparse.Namespace) -> Scenario:
         raise ConfigError("give --scenario S, or --anatomy A.yaml with --target BRANCH "
                           "(e.g. --target LCCA).")
     scenario = target_scenario(args.anatomy, args.target, args.depth_mm)
-    beyond = reach_check(args.anatomy, args.target, args.depth_mm)
+    beyond = reach_check(args.anatomy, args.target, args.depth_mm, scenario)
     if beyond:
         print(f"drake-cath plan: warning: {beyond}", file=sys.stderr)
     return scenario

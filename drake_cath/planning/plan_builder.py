@@ -10,6 +10,7 @@ import numpy as np
 import drake_cath
 from drake_cath.core.errors import PlanningError
 from drake_cath.core.plan_file import Plan, PlanStep
+from drake_cath.core.regrip import record_stages
 from drake_cath.core.units import MM
 from drake_cath.planning.force_limits import build_force_limits
 from drake_cath.planning.plan_forces import limits_record, plan_forces
@@ -86,6 +87,7 @@ def make_plan(setup, result: PlanningResult) -> Plan:
     robot = scenario.robot_spec()
     if robot is not None:
         plan.extra["robot"] = robot.record()
+        record_stages(plan, robot)
     if task.branch_goal is not None:
         plan.result["tip_branch"] = tip_branch_record(task, end.tip_W)
     if not result.reached:

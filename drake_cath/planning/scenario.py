@@ -165,7 +165,13 @@ class Scenario:
                 names = [t.name for t in tools]
                 if axis.dof == INSERTION and axis.tool in names:
                     j = names.index(axis.tool)
-                    travel[j] = min(travel[j], axis.travel - axis.position_at_start)
+                    if axis.regrip is None:
+                        travel[j] = min(travel[j], axis.travel - axis.position_at_start)
+                        continue
+                    # A re-gripping axis: the tool's insertion limit, not the stage, bounds it.
+                    deepest = min(axis.regrip.max_insertion_mm, tools[j].length_mm)
+                    reach = deepest - self.initial_insertion_mm[j]
+                    travel[j] = min(self.travel_mm[j], reach) if self.travel_mm else reach
         return [int(math.floor(t / self.segment_length_mm + 1e-9)) for t in travel]
 
     def max_segments(self, tools: list[ToolSpec]) -> list[int]:

@@ -1,6 +1,6 @@
 """`drake-cath plan --anatomy A.yaml --target RCCA`: a scenario made from defaults, with no
-file to write. The tools, start insertion, budgets, statics and verification are those of
-the default LCCA scenario (models/scenarios/lcca_default.yaml); the goal is the target branch
+file to write. The tools, start insertion, robot, budgets, statics and verification are those
+of the default LCCA scenario (models/scenarios/lcca_default.yaml); the goal is the target branch
 DEFAULT_DEPTH_MM deep; the avoid regions are the target's siblings on the way
 (goals.default_avoid), each entered DEFAULT_BEYOND_MM deep."""
 
@@ -11,6 +11,7 @@ from drake_cath.anatomy.branches import branch_map
 from drake_cath.anatomy.centerlines import MM_PER_UNIT
 from drake_cath.anatomy.spec import load_anatomy_spec
 from drake_cath.core.errors import PlanningError
+from drake_cath.core.paths import HARDWARE_DIR
 from drake_cath.core.tools import load_tool
 from drake_cath.planning.goals import (
     DEFAULT_DEPTH_MM,
@@ -25,6 +26,8 @@ DEFAULT_INITIAL_INSERTION_MM = 12.5
 DEFAULT_MAX_EXPLORED = 1500
 DEFAULT_TIME_BUDGET_S = 1800.0
 DEFAULT_VERIFY_WITH = "snopt"
+# Its insertion axes re-grip (hardware/four_axis_robot.yaml), so the reach is the tools'.
+DEFAULT_ROBOT = HARDWARE_DIR / "four_axis_robot.yaml"
 
 
 def target_scenario(anatomy_yaml, target: str,
@@ -55,6 +58,7 @@ def target_scenario(anatomy_yaml, target: str,
         initial_rotation_deg=[0.0] * n,
         goal=BranchGoalSpec(target, [depth, None]),
         avoid=default_avoid(branches, target),
+        robot=str(DEFAULT_ROBOT),
         planner=PlannerSettings(mode="guided", max_explored=DEFAULT_MAX_EXPLORED,
                                 time_budget_s=DEFAULT_TIME_BUDGET_S,
                                 actuated_tools=list(DEFAULT_TOOLS),
@@ -68,17 +72,20 @@ def tools_reach_mm(initial_insertion_mm: float) -> float:
     return initial_insertion_mm + load_tool(DEFAULT_TOOLS[0]).travel_mm
 
 
-def reach_check(anatomy_yaml, target: str, depth_mm: Optional[float] = None) -> str:
-    """The goal's distance along the centrelines from the start against the tools' reach,
-    as a warning line when it is beyond (the tools may still cut corners inside the aorta),
+def reach_check(anatomy_yaml, target: str, depth_mm: Optional[float] = None,
+                scenario: Optional[Scenario] = None) -> str:
+    """The goal's distance along the centrelines from the start against the tools' reach
+    (the innermost tool's deepest insertion in `scenario`, default: the target scenario), as
+    a warning line when it is beyond (the tools may still cut corners inside the aorta),
     else ''."""
     spec = load_anatomy_spec(anatomy_yaml)
     branches = branch_map(spec)
     depth = DEFAULT_DEPTH_MM if depth_mm is None else depth_mm
-    initial = spec.start.initial_insertion_mm or DEFAULT_INITIAL_INSERTION_MM
+    scenario = scenario or target_scenario(anatomy_yaml, target, depth_mm)
+    initial = scenario.initial_insertion_mm[0]
     start = [x * MM_PER_UNIT[spec.units] for x in spec.start.point]
     distance = branches.path_length_mm(start, target, depth)
-    reach = tools_reach_mm(initial)
+    reach = scenario.max_segments(scenario.tool_specs())[0] * scenario.segment_length_mm
     if distance <= reach:
         return ""
     return (f"the goal ({depth:g} mm into {target}) is {distance:.1f} mm along the "

@@ -25,6 +25,9 @@ avoid:
 - {branch: LSA, beyond_mm: 3}
 - {branch: BCA, beyond_mm: 3}
 initial_insertion_mm: [12.5, 12.5]
+# The paper's 100 mm stroke: the robot could re-grip (hardware/four_axis_robot.yaml), but
+# this plan keeps within one stroke; delete the line to plan with the tools' whole insertion.
+travel_mm: [100, 100]
 initial_rotation_deg: [0.0, 0.0]
 # The plans move both tools' insertions and rotations: the paper's actuator twice, one board
 # per tool (hardware/README.md). `drake-cath plan --robot` plans for another robot.

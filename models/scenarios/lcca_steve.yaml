@@ -26,6 +26,9 @@ avoid:
 - {branch: LSA, beyond_mm: 3}
 - {branch: BCA, beyond_mm: 3}
 initial_insertion_mm: [30.0, 45.0]
+# The paper's 100 mm stroke: the robot could re-grip (hardware/four_axis_robot.yaml), but
+# this plan keeps within one stroke; delete the line to plan with the tools' whole insertion.
+travel_mm: [100, 100]
 # This anatomy YAML has no bend_reference, so rotation 0 is an arbitrary direction; the
 # operator turns the curves toward the arch apex (the aortic_arch landmark), which is
 # -110.2 deg here (0 on the generated arches, whose bend_reference points there).
