@@ -160,8 +160,10 @@ def run(args, runner: Runner | None = None) -> int:
     confirm = _confirmer(args.yes)
     target = "the SIMULATED boards" if args.simulator else ", ".join(
         f"{n}={p}" for n, p in ports.items())
+    regrips = f", {program.num_regrips} re-grips" if program and program.num_regrips else ""
     if program is not None and not confirm(f"Execute {program.num_steps} plan steps "
-                                           f"({program.num_moves} sub-steps) on {target}?"):
+                                           f"({program.num_moves} sub-steps{regrips}) on "
+                                           f"{target}?"):
         raise PlanRefused("not confirmed; nothing was sent.")
     log_path = args.log or args.resume or default_log(args.plan)
     with open_session(robot, log_path, ports=ports, baud=args.baud,

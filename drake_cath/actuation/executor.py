@@ -286,7 +286,9 @@ class PlanRun:
             self.log.write("complete", wpos=self.final_wpos, durable=True)
 
     def _execute(self, move: Move):
-        """Each moving board's motion line, then every board's G4 P0 awaited together."""
+        """Each moving board's lines but its last (a sub-step: the motion line; a re-grip:
+        the switches, dwells and the stage's move), then every board's last line (G4)
+        awaited together."""
         moving = [(b, self.clients[b.controller]) for b in move.boards if b.lines]
         for b, _ in moving:
             for line in b.lines:
@@ -296,14 +298,16 @@ class PlanRun:
         timeout = 2.0 * move.duration_s + self.ack_margin_s
         pending = {}
         for b, client in moving:
-            if self.character_counting:  # both lines at once, within GRBL's 128-byte buffer
-                _on_board(b.controller, client.write_line, b.motion_line)
-                pending[b.controller] = [b.motion_line, SYNC]
+            if self.character_counting:  # all at once, within GRBL's 128-byte buffer
+                for line in b.lines[:-1]:
+                    _on_board(b.controller, client.write_line, line)
+                pending[b.controller] = list(b.lines)
             else:
-                _on_board(b.controller, client.send, b.motion_line, timeout_s=timeout)
-                pending[b.controller] = [SYNC]
+                for line in b.lines[:-1]:
+                    _on_board(b.controller, client.send, line, timeout_s=timeout)
+                pending[b.controller] = [b.lines[-1]]
         for b, client in moving:
-            _on_board(b.controller, client.write_line, SYNC)
+            _on_board(b.controller, client.write_line, b.lines[-1])
         deadline = time.monotonic() + timeout
         next_poll = time.monotonic() + self.poll_status_s
         while pending:
@@ -315,7 +319,8 @@ class PlanRun:
                     del pending[name]
             now = time.monotonic()
             if pending and now > deadline:
-                error = GrblTimeout(f"no answer to '{SYNC}' within {timeout:.1f} s (2 x the "
+                error = GrblTimeout(f"no answer to '{pending[sorted(pending)[0]][0]}' "
+                                    f"within {timeout:.1f} s (2 x the "
                                     f"estimated {move.duration_s:.1f} s + --ack-margin "
                                     f"{self.ack_margin_s:g} s)")
                 error.board = sorted(pending)[0]

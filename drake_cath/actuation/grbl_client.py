@@ -44,6 +44,9 @@ class GrblStatus:
     wco: tuple[float, ...] | None  # present in some reports only
     feed: float
     raw: str
+    # report.c's `|A:` letters (S/C spindle, F flood, M mist), "" when `|Ov:` came without
+    # them (all off), None when the report had no `|Ov:` (not reported).
+    accessories: str | None = None
 
     @property
     def is_stopped(self) -> bool:
@@ -55,15 +58,21 @@ def parse_status(text: str) -> GrblStatus:
     fields = text.strip("<>").split("|")
     state, _, sub = fields[0].partition(":")
     values = {}
+    accessories = None
     for field in fields[1:]:
         name, _, data = field.partition(":")
+        if name == "A":
+            accessories = data
+            continue
         values[name] = tuple(float(v) for v in data.split(",")) if data else ()
+    if accessories is None and "Ov" in values:
+        accessories = ""
     if "MPos" not in values:
         raise ActuationError(f"GRBL status '{text}' has no MPos: set $10=1 "
                              "(drake-cath execute --apply-settings).")
     return GrblStatus(state=state, substate=int(sub) if sub else None, mpos=values["MPos"],
                       wco=values.get("WCO"), feed=(values.get("FS") or values.get("F") or (0,))[0],
-                      raw=text)
+                      raw=text, accessories=accessories)
 
 
 LogCallback = Callable[[str, str], None]  # (direction "tx" | "rx" | "rt", text)

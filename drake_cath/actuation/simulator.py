@@ -26,8 +26,10 @@ from, is the table in tests/test_actuation_grbl_fidelity.py. In short:
 The firmware's own delays ($1 ms and 500 ms) are wall-clock time (`firmware_delays=False`
 drops them); motion takes simulated time, `time_scale` wall seconds per simulated second (0.1
 runs ten times faster), along the planner model of simulator_motion.py. G-code is a subset:
-G0 G1 G4 G10 L2/L20 G20 G21 G54 G90 G91 G93 G94 and F X Y Z P L N words; other G/M codes
-answer error:20 (real GRBL runs many of them); simulator_lines.py interprets the lines.
+G0 G1 G4 G10 L2/L20 G20 G21 G54 G90 G91 G93 G94, the accessory outputs M3 M4 M5 (spindle,
+on with S > 0) and M8 M9 (flood coolant; M7 answers error:20 as with the stock config.h), shown
+as `|A:` beside `|Ov:`, and F X Y Z P L N S words; other G/M codes answer error:20 (real GRBL
+runs many of them); simulator_lines.py interprets the lines.
 Fault hooks (`SimulatorFaults`) reproduce what tests need: no banner, error:N on a motion
 line, an alarm mid-move, and the port vanishing mid-move.
 """
@@ -451,6 +453,8 @@ class SimulatedGrblController(GrblLineInterpreter):
         else:
             self._ovr_counter = OVR_REFRESH[0 if busy else 1] - 1
             fields.append("Ov:100,100,100")
+            if self.accessory_letters():  # report.c: `|A:` follows `|Ov:` when any is on
+                fields.append("A:" + self.accessory_letters())
         self._write_line("<" + "|".join(fields) + ">")
 
 

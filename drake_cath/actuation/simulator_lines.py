@@ -70,6 +70,9 @@ class GrblLineInterpreter:
         self._absolute, self._inverse_time, self._mm = True, False, True
         self._feed, self._motion_mode = 0.0, 0.0
         self._g92 = [0.0, 0.0, 0.0]
+        # gc_init zeroes the modal state and mc_reset switches the outputs off: spindle M5
+        # at S0, flood coolant M9.
+        self._spindle, self._spindle_speed, self._flood = 5, 0.0, False
 
     def _suspended(self) -> bool:
         """protocol.c protocol_exec_rt_suspend: a hold or jog cancel blocks the main program."""
@@ -196,7 +199,15 @@ class GrblLineInterpreter:
     def _report_modes(self):
         modes = [f"G{self._motion_mode:.0f}", "G54", "G17", "G21" if self._mm else "G20",
                  "G90" if self._absolute else "G91", "G93" if self._inverse_time else "G94"]
-        self._write_line(f"[GC:{' '.join(modes)} M5 M9 T0 F{self._feed:.0f} S0]")
+        self._write_line(f"[GC:{' '.join(modes)} M{self._spindle} M{8 if self._flood else 9} T0 "
+                         f"F{self._feed:.0f} S{self._spindle_speed:.0f}]")
+
+    def accessory_letters(self) -> str:
+        """report.c's `|A:` letters: S (M3) or C (M4) while the spindle PWM is on (S > 0 with
+        the stock VARIABLE_SPINDLE), F while the flood coolant is on."""
+        on = self._spindle in (3, 4) and self._spindle_speed > 0
+        return ("S" if on and self._spindle == 3 else "C" if on else "") + \
+            ("F" if self._flood else "")
 
     # -- jogs ----------------------------------------------------------------------------
     def _jog(self, body: str) -> Reply:
@@ -250,10 +261,13 @@ class GrblLineInterpreter:
 
     # -- G-code --------------------------------------------------------------------------
     def _gcode(self, words: list[tuple[str, str]]) -> Reply:
-        seen, g_codes, values = set(), [], {}
+        seen, g_codes, m_codes, values = set(), [], [], {}
         for letter, value in words:
             if letter == "G":
                 g_codes.append(float(value))
+                continue
+            if letter == "M":
+                m_codes.append(float(value))
                 continue
             if letter in seen:
                 return "error:25"
@@ -270,8 +284,45 @@ class GrblLineInterpreter:
         for letter in values:
             if letter not in "FXYZPLNMS":
                 return "error:20"
-        if "M" in values and values["M"] not in (0, 2, 30):
-            return "error:20"
+        accessories = {}  # gcode.c: modal group 7 (spindle M3 M4 M5), 8 (coolant M8 M9)
+        for m in m_codes:
+            group = "spindle" if m in (3, 4, 5) else "coolant" if m in (8, 9) else \
+                "stop" if m in (0, 2, 30) else None
+            if group is None:  # M7 too: ENABLE_M7 is off in the stock config.h
+                return "error:20"
+            if group in accessories:
+                return "error:21"
+            accessories[group] = int(m)
+        accessories.pop("stop", None)
+        if "S" in values and values["S"] < 0:
+            return "error:4"
+        if accessories or ("S" in values and values["S"] != self._spindle_speed):
+            return self._with_accessories(accessories, values.get("S"),
+                                          lambda: self._gcode_modes(mode_groups, values))
+        return self._gcode_modes(mode_groups, values)
+
+    def _with_accessories(self, accessories: dict, speed, then: Callable[[], Reply]) -> Reply:
+        """spindle_sync / coolant_sync: the planner empties first (protocol_buffer_synchronize),
+        then the outputs switch and the next status report shows them (report_ovr_counter =
+        0); the rest of the line follows."""
+        rest = []
+
+        def attempt():
+            if not rest:
+                if self._planner or self._state in ("Run", "Jog"):
+                    return None
+                if speed is not None:
+                    self._spindle_speed = speed
+                self._spindle = accessories.get("spindle", self._spindle)
+                if "coolant" in accessories:
+                    self._flood = accessories["coolant"] == 8
+                self._ovr_counter = 0
+                rest.append(then())
+            reply = rest[0]
+            return reply if isinstance(reply, str) else reply()
+        return attempt
+
+    def _gcode_modes(self, mode_groups: dict, values: dict) -> Reply:
         self._mm = {20: False, 21: True}.get(mode_groups.get("units"), self._mm)
         self._absolute = {90: True, 91: False}.get(mode_groups.get("distance"), self._absolute)
         self._inverse_time = {93: True, 94: False}.get(mode_groups.get("feed"), self._inverse_time)

@@ -134,15 +134,15 @@ class StepperDriver(LeafSystem):
         discrete_state.get_mutable_vector(self._step_done_index).SetAtIndex(0, step)
         if run.wpos:  # the boards' positions at the last sub-step, as logged
             discrete_state.get_mutable_vector(self._measured_index).SetFromVector(
-                self._measured(run.wpos))
+                self._measured(run.wpos, self._program.offsets(run.last_done_move)))
 
-    def _measured(self, wpos: dict[str, list[float]]) -> np.ndarray:
+    def _measured(self, wpos: dict[str, list[float]], offsets: dict) -> np.ndarray:
         p, q = self._program, self._configurations[0].copy()
         for c in p.robot.controllers:
-            for a, value in zip(c.axes, wpos[c.name]):
+            for a, value, offset in zip(c.axes, wpos[c.name], offsets[c.name]):
                 j = p.tool_names.index(a.tool)
-                if a.dof == INSERTION:
-                    q[2 * j] = (p.start_insertion_mm[j] + value) * MM
+                if a.dof == INSERTION:  # the stage, plus what its re-grips shifted it by
+                    q[2 * j] = (p.start_insertion_mm[j] + value + offset) * MM
                 else:
                     q[2 * j + 1] = math.radians(p.start_rotation_deg[j] + value)
         return q
