@@ -5,13 +5,21 @@ pty, the simulator's accessory outputs, and the host's refusals before any motio
 import json
 import shutil
 
+import numpy as np
 import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
 
 from drake_cath.actuation.gcode import PREAMBLE, POSTAMBLE, SYNC, build_program
 from drake_cath.actuation.grbl_client import GrblClient
 from drake_cath.actuation.grbl_codes import GrblError, PlanRefused
 from drake_cath.actuation.grbl_settings import read_settings_file
+from drake_cath.actuation.run_log import read_log
+from drake_cath.actuation.session import open_session
 from drake_cath.actuation.simulator import SimulatedGrblController
+from drake_cath.actuation.stepper_driver import StepperDriver
 from drake_cath.actuation.synthetic_plan import synthetic_guidewire_plan, two_tool_plan
 from drake_cath.cli import main
 from drake_cath.core.errors import ConfigError
@@ -180,3 +188,31 @@ def test_host_refuses_a_stage_move_beyond_the_travel(tmp_path):
     plan.steps[3].stage_mm[0] = 9.0
     with pytest.raises(PlanRefused, match="inconsistent"):
         build_program(plan, robot)
+
+
+def test_stepper_driver_runs_the_regrips_and_measures_the_insertion(tmp_path):
+    robot = load_robot(robot_variant(tmp_path))
+    plan = regrip_plan(robot)
+    q = plan.configurations_m_rad()
+    builder = DiagramBuilder()
+    times = np.arange(len(q) + 1, dtype=float)
+    configuration = builder.AddSystem(TrajectorySource(PiecewisePolynomial.ZeroOrderHold(
+        times, np.vstack([q, q[-1:]]).T)))
+    step = builder.AddSystem(TrajectorySource(PiecewisePolynomial.ZeroOrderHold(
+        times, np.append(np.arange(len(q)), len(q) - 1)[None, :].astype(float))))
+    log = tmp_path / "driver.jsonl"
+    with open_session(robot, log, simulator_time_scale=0.02, source="test") as session:
+        driver = builder.AddSystem(StepperDriver(plan, robot, period_s=0.5))
+        builder.Connect(configuration.get_output_port(),
+                        driver.GetInputPort("configuration_m_rad"))
+        builder.Connect(step.get_output_port(), driver.GetInputPort("plan_step"))
+        simulator = Simulator(builder.Build())
+        driver.bind_session(simulator.get_mutable_context(), session)
+        simulator.AdvanceTo(len(q) - 0.25)
+        context = driver.GetMyContextFromRoot(simulator.get_context())
+        measured = driver.GetOutputPort("measured_configuration_m_rad").Eval(context)
+        # The stage stands at 2.5 mm after three re-grips; the wire is 20 mm in, as planned.
+        assert session.simulators["wire"].work_position()[0] == pytest.approx(2.5)
+        assert measured[0] == pytest.approx(q[-1, 0], abs=1e-12)
+    sent = [r["text"] for r in read_log(log) if r["kind"] == "tx"]
+    assert sent.count("M8") == sent.count("M9") == 3 and sent.count("M3 S1000") == 3
