@@ -27,6 +27,7 @@ from rich.table import Table
 
 from drake_cath.actuation import cli as actuation_cli
 from drake_cath.core.errors import ConfigError
+from drake_cath.core.regrip import count_regrips
 from drake_cath.core.tools import load_shelf
 from drake_cath.core.units import MM
 from drake_cath.planning import run as planning_run
@@ -321,7 +322,8 @@ def _summary(outcome, written, notes):
             ("explored configurations", f"{r.explored} ({len(r.nodes) - len(r.discarded)} "
                                         f"kept in the tree)"),
             ("planning time", f"{r.planning_s:.1f} s"),
-            ("plan steps", f"{len(plan.steps)}"),
+            ("plan steps", f"{len(plan.steps)}"
+                           + (f", {count_regrips(plan)} re-grips" if count_regrips(plan) else "")),
             ("max exact-mesh penetration", f"{plan.extra['max_penetration_mm']:.4f} mm"),
             ("stopped because", r.stop_reason)]
     rows += [("wrote", str(p)) for p in written]
