@@ -271,11 +271,19 @@ def _stages(plan: Plan, robot: Robot) -> list[list]:
     if any(r is None for r in recorded):
         raise PlanRefused("the plan records stage_mm on some steps only; the plan file is "
                           "inconsistent, replan.")
+    derived = derived_stages(robot, names, insertions)
+    recorded = [list(r) for r in recorded]
     for j, name in enumerate(names):
         found = robot.insertion_axis(name)
         if found is None:
             continue
         c, a = found
+        if all(r[j] is None for r in recorded):  # planned for a robot that did not drive it
+            for r, d in zip(recorded, derived):
+                r[j] = d[j]
+        if any(r[j] is None for r in recorded):
+            raise PlanRefused(f"the plan records {name}'s stage on some steps only; the plan "
+                              "file is inconsistent, replan.")
         if abs(recorded[0][j] - a.position_at_start) > 1e-6:
             raise PlanRefused(f"the plan starts {name}'s stage at {recorded[0][j]} mm, but "
                               f"[{c.name}] {a.grbl_axis} is zeroed at its position_at_start "
