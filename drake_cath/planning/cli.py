@@ -27,6 +27,7 @@ from rich.table import Table
 
 from drake_cath.actuation import cli as actuation_cli
 from drake_cath.core.errors import ConfigError
+from drake_cath.core.regrip import count_regrips
 from drake_cath.core.tools import load_shelf
 from drake_cath.core.units import MM
 from drake_cath.planning import run as planning_run
@@ -163,7 +164,7 @@ def _scenario(args: argparse.Namespace) -> Scenario:
         raise ConfigError("give --scenario S, or --anatomy A.yaml with --target BRANCH "
                           "(e.g. --target LCCA).")
     scenario = target_scenario(args.anatomy, args.target, args.depth_mm)
-    beyond = reach_check(args.anatomy, args.target, args.depth_mm)
+    beyond = reach_check(args.anatomy, args.target, args.depth_mm, scenario)
     if beyond:
         print(f"drake-cath plan: warning: {beyond}", file=sys.stderr)
     return scenario
@@ -321,7 +322,8 @@ def _summary(outcome, written, notes):
             ("explored configurations", f"{r.explored} ({len(r.nodes) - len(r.discarded)} "
                                         f"kept in the tree)"),
             ("planning time", f"{r.planning_s:.1f} s"),
-            ("plan steps", f"{len(plan.steps)}"),
+            ("plan steps", f"{len(plan.steps)}"
+                           + (f", {count_regrips(plan)} re-grips" if count_regrips(plan) else "")),
             ("max exact-mesh penetration", f"{plan.extra['max_penetration_mm']:.4f} mm"),
             ("stopped because", r.stop_reason)]
     rows += [("wrote", str(p)) for p in written]
