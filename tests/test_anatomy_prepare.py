@@ -11,6 +11,7 @@ automatic labels and landmarks against known answers.
 VMTK takes seconds per mesh: each mesh is prepared once per module.
 """
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -156,8 +157,13 @@ def test_slicer_ras_stl_and_vtp_then_plan_target(tmp_path, capsys):
 
 
 def test_goal_beyond_the_tools_reach_is_reported():
-    message = reach_check(MODELS / "arch_type3.yaml", "LCCA")
+    """With the paper's 100 mm stroke and no re-grip, the type III LCCA goal is beyond the
+    wire's reach; the re-gripping robot `--target` uses reaches it."""
+    anatomy = MODELS / "arch_type3.yaml"
+    stroke_only = dataclasses.replace(target_scenario(anatomy, "LCCA"), travel_mm=[100.0, 100.0])
+    message = reach_check(anatomy, "LCCA", scenario=stroke_only)
     assert "114.2 mm along the centrelines" in message and "reach of 112.5 mm" in message
+    assert reach_check(anatomy, "LCCA") == ""
 
 
 # -- robust intake: the same tree in other units, frames, windings and orientations ----------
