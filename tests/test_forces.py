@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from drake_cath.core.errors import ConfigError
+from drake_cath.core.tools import check_friction_coefficient
 from drake_cath.planning.plan_forces import move_mean_push
 from drake_cath.statics import forces
 from drake_cath.statics.telescoping import TelescopingStatics
@@ -92,7 +93,7 @@ def test_torque_is_the_energy_derivative_in_rotation(torus):
 @pytest.mark.parametrize("mu", [-0.1, 1.5, math.nan])
 def test_a_friction_coefficient_outside_0_1_is_refused(mu):
     with pytest.raises(ConfigError, match=r"outside \[0, 1\]"):
-        forces.check_friction_coefficient(mu, "--mu")
+        check_friction_coefficient(mu, "--mu")
 
 
 def test_friction_only_adds_to_the_push(torus):

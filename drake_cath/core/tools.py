@@ -98,6 +98,15 @@ class ToolSpec:
         return int(math.floor(self.travel_mm * MM / segment_length_m + 1e-9))
 
 
+def check_friction_coefficient(mu: float, where: str) -> float:
+    """A Coulomb friction coefficient in [0, 1] (wet hydrophilic coatings: 0.01-0.1)."""
+    mu = float(mu)
+    if not (0.0 <= mu <= 1.0) or math.isnan(mu):
+        raise ConfigError(f"{where}: friction coefficient {mu:g} is outside [0, 1]; wet "
+                          "hydrophilic coatings measure 0.01-0.1, give one in that range.")
+    return mu
+
+
 def _section_edges_m(spec: ToolSpec) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum([s.length_mm * MM for s in spec.tip_sections])])
 
@@ -158,10 +167,9 @@ def validate_tool(spec: ToolSpec, where: str) -> ToolSpec:
         raise ConfigError(f"{where}: 'material.poisson_ratio' must be in [0, 0.5).")
     for i, section in enumerate(spec.tip_sections):
         check_positive(where, **{f"tip_sections[{i}].length_mm": section.length_mm})
-    if spec.coating is not None and not 0.0 <= spec.coating.friction_coefficient <= 1.0:
-        raise ConfigError(f"{where}: 'coating.friction_coefficient' = "
-                          f"{spec.coating.friction_coefficient} is outside [0, 1]; wet "
-                          "hydrophilic coatings measure 0.01-0.1.")
+    if spec.coating is not None:
+        check_friction_coefficient(spec.coating.friction_coefficient,
+                                   f"{where}: 'coating.friction_coefficient'")
     if spec.kind not in ("guidewire", "catheter"):
         raise ConfigError(f"{where}: 'kind' must be 'guidewire' or 'catheter', got '{spec.kind}'.")
     return spec

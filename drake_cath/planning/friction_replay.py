@@ -21,14 +21,11 @@ from drake_cath.core.plan_file import read_plan
 from drake_cath.core.units import MM
 from drake_cath.planning.force_limits import ForceLimits, build_force_limits, moved_dofs
 from drake_cath.planning.friction_settings import FrictionSettings
+from drake_cath.core.tools import check_friction_coefficient
 from drake_cath.planning.planner import replay_steps
 from drake_cath.planning.scenario import build_statics, load_scenario
 from drake_cath.planning.setup import make_setup
-from drake_cath.statics.forces import (
-    check_friction_coefficient,
-    equilibrium_forces,
-    insertion_push,
-)
+from drake_cath.statics.forces import equilibrium_forces, insertion_push
 
 DEFAULT_MUS = (0.0, 0.02, 0.05, 0.1)
 

@@ -7,7 +7,7 @@ from typing import Optional, Union
 
 from drake_cath.core.errors import ConfigError
 from drake_cath.core.units import MM
-from drake_cath.statics.forces import check_friction_coefficient
+from drake_cath.core.tools import check_friction_coefficient
 from drake_cath.statics.friction import SLIP_PER_SEGMENT, FrictionModel
 
 

@@ -4,11 +4,8 @@ contact forces, and the Euler load of the free length at the introducer."""
 
 from typing import Optional, Sequence
 
-from drake_cath.statics.forces import (
-    CLAMPED_PINNED_K,
-    check_friction_coefficient,
-    equilibrium_forces,
-)
+from drake_cath.core.tools import check_friction_coefficient
+from drake_cath.statics.forces import CLAMPED_PINNED_K, equilibrium_forces
 
 FORCES_MODEL = ("frictionless push: central difference of the minimised energy over one "
                 "segment; torque: envelope theorem; friction: Coulomb, capstan-type bound "

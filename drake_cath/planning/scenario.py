@@ -27,6 +27,7 @@ from drake_cath.core.kinematics import ChainState
 from drake_cath.core.robot import INSERTION, Robot, load_robot, resolve_robot_path
 from drake_cath.core.tools import (
     ToolSpec,
+    check_friction_coefficient,
     load_shelf,
     load_tool,
     resolve_shelf_path,
@@ -300,9 +301,9 @@ def validate_scenario(s: Scenario) -> Scenario:
     if p.force_limits not in ("auto", "on", "off"):
         raise ConfigError(f"{where}: planner.force_limits must be auto, on or off, got "
                           f"{p.force_limits!r}.")
-    if p.friction_coefficient is not None and not 0.0 <= p.friction_coefficient <= 1.0:
-        raise ConfigError(f"{where}: planner.friction_coefficient = {p.friction_coefficient} "
-                          "is outside [0, 1]; wet hydrophilic coatings measure 0.01-0.1.")
+    if p.friction_coefficient is not None:
+        check_friction_coefficient(p.friction_coefficient,
+                                   f"{where}: planner.friction_coefficient")
     if not isinstance(s.statics, BACKENDS):
         raise ConfigError(f"{where}: statics {s.statics!r} is not a statics backend; use one "
                           f"of {', '.join('!' + b.__name__ for b in BACKENDS)}.")

@@ -31,23 +31,14 @@ from typing import Optional, Sequence
 import numpy as np
 from scipy.optimize import nnls
 
-from drake_cath.core.errors import ConfigError
 from drake_cath.core.kinematics import rotation_about_z
 from drake_cath.core.lumen import FreeSpace
-from drake_cath.core.tools import segment_properties
+from drake_cath.core.tools import check_friction_coefficient, segment_properties
 from drake_cath.statics.problem import CONTACT_TOLERANCE_M, StaticsResult
 
 # Euler buckling of a column clamped at the introducer and pinned at its first wall contact:
 # P = π² EI / (K L)², K = 0.699 (Timoshenko & Gere, Theory of Elastic Stability, 2.5).
 CLAMPED_PINNED_K = 0.699
-
-
-def check_friction_coefficient(mu: float, where: str) -> float:
-    mu = float(mu)
-    if not (0.0 <= mu <= 1.0) or math.isnan(mu):
-        raise ConfigError(f"{where}: friction coefficient {mu:g} is outside [0, 1]; wet "
-                          "hydrophilic coatings measure 0.01-0.1, give one in that range.")
-    return mu
 
 
 @dataclasses.dataclass
