@@ -9,7 +9,6 @@ the exact distance on those points, and its gradient against finite differences 
 """
 
 import resource
-import statistics
 import time
 import warnings
 from pathlib import Path
@@ -22,6 +21,7 @@ from drake_cath.anatomy.scene import DrakeExactDistance
 from drake_cath.anatomy.spec import load_anatomy_spec
 from drake_cath.core.errors import DrakeCathError
 from drake_cath.core.paths import REPO_DIR
+from drake_cath.core.timing import median_seconds
 from drake_cath.core.units import MM
 
 DEFAULT_ANATOMY = REPO_DIR / "models" / "anatomy" / "arch_type1.yaml"
@@ -54,14 +54,6 @@ def gradient_check(lumen, p, step=1e-7) -> float:
     return float(np.max(np.abs(fd - grad)))
 
 
-def _median_time(fn, repeats):
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
-
 
 def bench_anatomy(yaml_path, repeats=5, points=20000, drake_points=400) -> dict:
 
@@ -76,13 +68,13 @@ def bench_anatomy(yaml_path, repeats=5, points=20000, drake_points=400) -> dict:
     p = wall_points(anatomy, points)
     lumen = anatomy.lumen
     lumen.signed_distance(p)  # touch the coefficients once
-    smooth_s = _median_time(lambda: lumen.signed_distance(p), repeats)
+    smooth_s = median_seconds(lambda: lumen.signed_distance(p), repeats)
     exact = anatomy.exact_signed_distance(p)
-    igl_s = _median_time(lambda: anatomy.exact_signed_distance(p), max(1, repeats // 2))
+    igl_s = median_seconds(lambda: anatomy.exact_signed_distance(p), max(1, repeats // 2))
     drake = DrakeExactDistance(anatomy)
     q = p[:drake_points]
     drake(q[:10])  # its BVH is built on the first query
-    drake_s = _median_time(lambda: drake(q), max(1, repeats // 2))
+    drake_s = median_seconds(lambda: drake(q), max(1, repeats // 2))
     d, _ = lumen.signed_distance(p)
     error = d - exact
     drake_error = np.max(np.abs(drake(q) - exact[:len(q)]))

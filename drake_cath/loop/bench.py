@@ -18,6 +18,7 @@ import numpy as np
 
 from drake_cath.core.configuration import configuration_m_rad
 from drake_cath.core.paths import REPO_DIR
+from drake_cath.core.timing import median_seconds
 from drake_cath.imaging import render
 from drake_cath.imaging.carm import CArm, CArmSpec
 from drake_cath.imaging.estimator import Estimate, WireEstimator
@@ -33,14 +34,6 @@ SCENARIO = REPO_DIR / "models" / "scenarios" / "lcca_default.yaml"
 RUN_TRUTH = TruthSpec(a_mm=5.0, alpha_deg=5.0)
 
 
-def _median_s(f, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        started = time.perf_counter()
-        f()
-        times.append(time.perf_counter() - started)
-    return statistics.median(times)
-
 
 def run(args) -> dict:
     repeats = max(3, int(getattr(args, "repeats", 5)))
@@ -54,8 +47,8 @@ def run(args) -> dict:
     frame = renderer.live_log_attenuation(tubes, rng)
     mean = renderer.mean_counts(renderer.dose.fluoro_nGy_per_frame) * \
         np.exp(-render.tube_attenuation(carm, tubes))
-    live = _median_s(lambda: renderer.live_log_attenuation(tubes, rng), 5 * repeats)
-    exact = _median_s(lambda: rng.poisson(mean), 5 * repeats)
+    live = median_seconds(lambda: renderer.live_log_attenuation(tubes, rng), 5 * repeats)
+    exact = median_seconds(lambda: rng.poisson(mean), 5 * repeats)
     estimator = WireEstimator(carm, setup.statics, [0, 1])
     v = configuration_m_rad(last.segments, last.rotations_rad, setup.statics.l)
     # Warm, as in the loop: the previous estimate is the shape of the step before.
@@ -64,7 +57,7 @@ def run(args) -> dict:
                         rotations_rad=list(before.rotations_rad), commanded_m_rad=v.copy(),
                         shape=before)
     previous.commanded_m_rad[1::2] = before.rotations_rad
-    estimate = _median_s(lambda: estimator.estimate(frame, v, previous), repeats)
+    estimate = median_seconds(lambda: estimator.estimate(frame, v, previous), repeats)
     truth = make_truth_world(setup, TruthSpec(a_mm=5.0, b_mm=-7.5, alpha_deg=10.0))
     mesh = truth.anatomy.mesh_W
     started = time.perf_counter()
