@@ -190,6 +190,18 @@ def test_host_refuses_a_stage_move_beyond_the_travel(tmp_path):
         build_program(plan, robot)
 
 
+def test_a_new_plan_in_the_driver_records_its_regrips_as_the_plan_file_does(tmp_path):
+    """A replanned sequence (drake-cath run --execute) is a plan with the re-grips the plan
+    builder would record: the same stages and re-grips as the recorded plan's."""
+    robot = load_robot(robot_variant(tmp_path))
+    plan = regrip_plan(robot)
+    driver = StepperDriver(plan, robot, period_s=0.5)
+    again = driver.plan_of(plan.configurations_m_rad())
+    assert [s.stage_mm for s in again.steps] == [s.stage_mm for s in plan.steps]
+    assert [s.regrip for s in again.steps] == [s.regrip for s in plan.steps]
+    assert sum(bool(s.regrip) for s in again.steps) == 3
+
+
 def test_stepper_driver_runs_the_regrips_and_measures_the_insertion(tmp_path):
     robot = load_robot(robot_variant(tmp_path))
     plan = regrip_plan(robot)

@@ -23,6 +23,7 @@ from drake_cath.actuation.grbl_codes import PlanRefused
 from drake_cath.actuation.session import GrblSession
 from drake_cath.core.errors import ActuationError
 from drake_cath.core.plan_file import Plan, PlanStep
+from drake_cath.core.regrip import record_stages
 from drake_cath.core.robot import INSERTION, Robot
 from drake_cath.core.units import MM
 
@@ -142,7 +143,11 @@ class StepperDriver(LeafSystem):
                                   f" mm, not whole {l_mm} mm segments; refused.")
             steps.append(PlanStep(whole, [m * l_mm for m in whole],
                                   [math.degrees(t) for t in row[1::2]], [math.nan] * 3))
-        return dataclasses.replace(self._plan, steps=steps)
+        plan = dataclasses.replace(self._plan, steps=steps)
+        # The stages and re-grips as a plan file records them, so a new plan past the travel
+        # re-grips as the plan builder's would, from the same V(0).
+        record_stages(plan, self._program.robot)
+        return plan
 
     def _program_for(self, configurations):
         key = np.ascontiguousarray(configurations, float).tobytes()
